@@ -1,0 +1,193 @@
+"""Integration of a model's initial-value problem, segment by segment.
+
+Each segment $[s_k, s_{k+1}]$ is rescaled to the unit interval and integrated with
+the same number of steps, so array shapes do not depend on where breakpoints fall
+(batches vmap, and derivatives with respect to breakpoint positions stay exact).
+"""
+
+import abc
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .._custom_types import Actuation, State, Unknowns
+from .._load import Load
+from .problem import AbstractRobotModel, Segment
+
+
+class RK4(diffrax.AbstractSolver):
+    """The classical fourth-order Runge–Kutta method as a lean diffrax solver.
+
+    Written out by hand (no loop over stages), which lets XLA fuse the stages; diffrax's
+    generic Runge–Kutta machinery is kept for the adaptive solvers.
+    """
+
+    term_structure = diffrax.AbstractTerm
+    interpolation_cls = diffrax.LocalLinearInterpolation
+
+    def order(self, terms):
+        return 4
+
+    def init(self, terms, t0, t1, y0, args):
+        return None
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        del solver_state, made_jump
+        h = t1 - t0
+        half = 0.5 * h
+        k1 = terms.vf(t0, y0, args)
+        k2 = terms.vf(t0 + half, y0 + half * k1, args)
+        k3 = terms.vf(t0 + half, y0 + half * k2, args)
+        k4 = terms.vf(t1, y0 + h * k3, args)
+        y1 = y0 + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return y1, None, dict(y0=y0, y1=y1), None, diffrax.RESULTS.successful
+
+    def func(self, terms, t0, y0, args):
+        return terms.vf(t0, y0, args)
+
+
+class AbstractIntegrator(eqx.Module):
+    """How the core integrates one segment (rescaled to $\\tau \\in [0, 1]$)."""
+
+    @abc.abstractmethod
+    def integrate_segment(
+        self, vector_field, y0: State, num_nodes: int | None
+    ) -> tuple[State, Float[Array, "nodes state"] | None]:
+        """Integrate $dy/d\\tau$ = `vector_field(tau, y)` from 0 to 1. Returns the end
+        state and, when `num_nodes` is given, the states at `num_nodes` evenly spaced
+        values of $\\tau$ (both ends included)."""
+
+
+class FixedStep(AbstractIntegrator):
+    """A fixed number of steps of an explicit diffrax solver on every segment.
+
+    The fast default. Differentiable in forward and reverse mode (the steps run in a
+    `lax.scan`), with exact derivatives with respect to moving breakpoints.
+
+    **Arguments:**
+
+    - `solver`: any explicit diffrax solver; default [`RK4`][].
+    - `steps_per_segment`: steps on each segment (static).
+    """
+
+    solver: diffrax.AbstractSolver = RK4()
+    steps_per_segment: int = eqx.field(static=True, default=16)
+
+    def integrate_segment(self, vector_field, y0, num_nodes):
+        n = self.steps_per_segment
+        term = diffrax.ODETerm(lambda t, y, args: vector_field(t, y))
+        dt = 1.0 / n
+        state0 = self.solver.init(term, 0.0, dt, y0, None)
+
+        def body(carry, i):
+            y, state = carry
+            t0 = i * dt
+            y1, _, _, state, _ = self.solver.step(
+                term, t0, t0 + dt, y, None, state, made_jump=False
+            )
+            return (y1, state), (y1 if num_nodes is not None else None)
+
+        steps = jnp.arange(n, dtype=y0.dtype)
+        (y_end, _), ys = jax.lax.scan(body, (y0, state0), steps)
+        if num_nodes is None:
+            return y_end, None
+        nodes = jnp.concatenate([y0[None], ys], axis=0)
+        if num_nodes != n + 1:
+            tau = jnp.linspace(0.0, 1.0, n + 1)
+            nodes = jax.vmap(
+                lambda col: jnp.interp(jnp.linspace(0.0, 1.0, num_nodes), tau, col),
+                in_axes=1,
+                out_axes=1,
+            )(nodes)
+        return y_end, nodes
+
+    def nodes_per_segment(self) -> int:
+        return self.steps_per_segment + 1
+
+
+class Adaptive(AbstractIntegrator):
+    """Adaptive step size with an embedded diffrax solver and a PID controller.
+
+    Slower than [`FixedStep`][]; use it for reference solutions and accuracy checks.
+    Differentiable in forward and reverse mode (`diffrax.DirectAdjoint`).
+
+    **Arguments:**
+
+    - `solver`: an embedded Runge–Kutta solver; default `diffrax.Dopri8()`.
+    - `rtol`, `atol`: tolerances of the step-size controller.
+    - `max_steps`: step limit per segment (static).
+    - `nodes`: number of output nodes per segment for the sampled solution (static).
+    """
+
+    solver: diffrax.AbstractSolver = diffrax.Dopri8()
+    rtol: float = 1e-10
+    atol: float = 1e-12
+    max_steps: int = eqx.field(static=True, default=512)
+    nodes: int = eqx.field(static=True, default=33)
+
+    def integrate_segment(self, vector_field, y0, num_nodes):
+        term = diffrax.ODETerm(lambda t, y, args: vector_field(t, y))
+        saveat = (
+            diffrax.SaveAt(t1=True)
+            if num_nodes is None
+            else diffrax.SaveAt(ts=jnp.linspace(0.0, 1.0, num_nodes))
+        )
+        sol = diffrax.diffeqsolve(
+            term,
+            self.solver,
+            t0=0.0,
+            t1=1.0,
+            dt0=None,
+            y0=y0,
+            saveat=saveat,
+            stepsize_controller=diffrax.PIDController(rtol=self.rtol, atol=self.atol),
+            max_steps=self.max_steps,
+            adjoint=diffrax.DirectAdjoint(),
+            throw=False,
+        )
+        ys = sol.ys
+        return ys[-1], (None if num_nodes is None else ys)
+
+    def nodes_per_segment(self) -> int:
+        return self.nodes
+
+
+def integrate(
+    model: AbstractRobotModel,
+    integrator: AbstractIntegrator,
+    unknowns: Unknowns,
+    q: Actuation,
+    load: Load,
+    dense: bool = False,
+):
+    """Integrate the model from its proximal end to its distal end.
+
+    **Returns:** `(y_end, s_nodes, y_nodes)`; the node arrays are `None` unless
+    `dense`. Nodes are per segment (both ends included), so a breakpoint appears twice:
+    once before and once after its jump.
+    """
+    s_break = model.breakpoints(q, load)
+    num_segments = model.num_segments(load)
+    y = model.initial_state(unknowns, q, load)
+    num_nodes = integrator.nodes_per_segment() if dense else None
+    s_nodes, y_nodes = [], []
+    for k in range(num_segments):
+        s0, s1 = s_break[k], s_break[k + 1]
+        h = s1 - s0
+        segment = Segment(k, s0, s1)
+
+        def vf(tau, yy, s0=s0, h=h, segment=segment):
+            return h * model.vector_field(s0 + tau * h, yy, q, load, segment)
+
+        y, nodes = integrator.integrate_segment(vf, y, num_nodes)
+        if dense:
+            s_nodes.append(s0 + jnp.linspace(0.0, 1.0, num_nodes) * h)
+            y_nodes.append(nodes)
+        if k + 1 < num_segments:
+            y = model.jump(k + 1, s1, y, q, load)
+    if not dense:
+        return y, None, None
+    return y, jnp.concatenate(s_nodes), jnp.concatenate(y_nodes, axis=0)

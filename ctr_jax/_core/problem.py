@@ -1,0 +1,157 @@
+"""The one problem form every static model takes (dissertation, eq. 5.1–5.3).
+
+    g' = g ξ̂(y, g),  y' = f(s, y, g, q, w)        on segments [s_k, s_{k+1}]
+    g(0) = H(y_u, q, w),  y_k(0) = h(y_u, q, w)     proximal conditions
+    b(y(ℓ), g(ℓ), q, w) = 0                         distal conditions
+
+A model carries the pose inside its flat state vector (so the core integrates one
+array) and tells the core how to read it back with `pose`.
+"""
+
+import abc
+from typing import NamedTuple
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .._custom_types import Actuation, Mat3, State, Unknowns, Vec3
+from .._load import Load
+
+
+class Segment(NamedTuple):
+    """One integration segment $[s_k, s_{k+1}]$ handed to a model's vector field.
+
+    `index` is a Python int (static); `start` and `end` are traced arc lengths, so a
+    model that needs to know "which section am I in" looks at the segment's midpoint
+    rather than its index, and segments may reorder under `jax.vmap`.
+    """
+
+    index: int
+    start: Float[Array, ""]
+    end: Float[Array, ""]
+
+    @property
+    def midpoint(self) -> Float[Array, ""]:
+        return 0.5 * (self.start + self.end)
+
+
+class AbstractRobotModel(eqx.Module):
+    """A continuum-robot model as a shooting problem.
+
+    Subclasses declare the state layout, the right-hand side, the proximal and distal
+    boundary conditions and the segment breakpoints. The generic core
+    ([`ctr_jax.solve`][]) integrates, shoots, and differentiates any subclass.
+
+    Physical parameters are array fields (differentiable, batchable); counts and
+    choices are static fields.
+    """
+
+    # --- structure -------------------------------------------------------------------
+
+    @property
+    @abc.abstractmethod
+    def num_states(self) -> int:
+        """Length of the flat state vector $y$ (pose included)."""
+
+    @property
+    @abc.abstractmethod
+    def num_unknowns(self) -> int:
+        """Length of $y_u(0)$, the unknown initial values found by shooting."""
+
+    @property
+    @abc.abstractmethod
+    def num_actuators(self) -> int:
+        """Length of the actuation vector $q$."""
+
+    @abc.abstractmethod
+    def num_segments(self, load: Load) -> int:
+        """Number of integration segments (static; may depend on the load's structure)."""
+
+    # --- the problem -------------------------------------------------------------------
+
+    @abc.abstractmethod
+    def breakpoints(self, q: Actuation, load: Load) -> Float[Array, " segments+1"]:
+        """Sorted arc lengths $s_0 \\le s_1 \\le \\dots \\le s_K$ (may depend on $q$)."""
+
+    @abc.abstractmethod
+    def initial_state(self, unknowns: Unknowns, q: Actuation, load: Load) -> State:
+        """The proximal map: $y(s_0)$ from $y_u$, $q$ and $w$ (eq. 5.2)."""
+
+    @abc.abstractmethod
+    def vector_field(
+        self, s, y: State, q: Actuation, load: Load, segment: Segment
+    ) -> State:
+        """$dy/ds$ on `segment` (eq. 5.1)."""
+
+    def jump(self, k: int, s, y: State, q: Actuation, load: Load) -> State:
+        """The state just after interior breakpoint `k` (1 ≤ k < K) from the state just
+        before it: point loads, tube ends and other transition conditions. Default:
+        continuous."""
+        del k, s, q, load
+        return y
+
+    @abc.abstractmethod
+    def residual(self, y_end: State, q: Actuation, load: Load) -> Unknowns:
+        """The distal conditions $b(y(\\ell), q, w)$, zero at a solution (eq. 5.3)."""
+
+    @abc.abstractmethod
+    def pose(self, y: State) -> tuple[Vec3, Mat3]:
+        """Position $p$ and rotation $R$ stored in the state."""
+
+    # --- hooks with sensible defaults ----------------------------------------------------
+
+    def residual_scale(self, q: Actuation, load: Load) -> Unknowns:
+        """Characteristic size of each residual entry; convergence is judged on
+        `residual / residual_scale` (dimensionless). Default: ones."""
+        del q, load
+        return jnp.ones(self.num_unknowns)
+
+    def initial_guess(self, q: Actuation, load: Load) -> Unknowns:
+        """Cold-start guess for $y_u(0)$. Default: zeros."""
+        del q, load
+        return jnp.zeros(self.num_unknowns)
+
+    def homotopy(
+        self, q: Actuation, load: Load, fraction
+    ) -> tuple[Actuation, Load]:
+        """The problem a fraction of the way from an easy one (`fraction = 0`) to the
+        one asked for (`fraction = 1`); the solver follows it when Newton fails from the
+        given guess. Default: scale the external load, keep the actuation."""
+        return q, load.scaled(fraction)
+
+    def default_actuation(self) -> Actuation:
+        """The actuation used when none is given (the robot at rest)."""
+        return jnp.zeros(self.num_actuators)
+
+    def check_actuation(self, q) -> None:
+        """Raise `ValueError` (naming the value) for an inadmissible concrete actuation.
+        Called outside `jit` by the command line and by user-facing helpers."""
+        q = jnp.asarray(q)
+        if q.shape != (self.num_actuators,):
+            raise ValueError(
+                f"actuation must have shape ({self.num_actuators},), got {q.shape}"
+            )
+
+    def actuation_from_options(
+        self, *, alpha=None, beta=None, tension=None
+    ) -> Actuation:
+        """The actuation vector from command-line style options: `alpha` (rad, one per
+        tube), `beta` (m, one per tube), `tension` (N, one per tendon). Models that take
+        some of them override this; the default takes none. Raises `ValueError` naming
+        the option that does not apply or the value that is inadmissible."""
+        for name, value in (("alpha", alpha), ("beta", beta), ("tension", tension)):
+            if value is not None:
+                raise ValueError(
+                    f"--{name}: a {type(self).__name__} has no such actuation"
+                )
+        return self.default_actuation()
+
+    def plot_layers(self, solution) -> list[tuple[str, Float[Array, "nodes 3"]]]:
+        """Curves to draw for a solution, as (label, positions) pairs. Default: the
+        backbone. Models add tubes, tendon paths, …"""
+        return [("backbone", solution.position)]
+
+    def describe(self) -> dict:
+        """A JSON-ready summary of the robot for reports."""
+        return {"type": type(self).__name__}

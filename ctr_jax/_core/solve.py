@@ -1,0 +1,110 @@
+"""The public entry point of the core: `solve`."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from .._load import Load
+from .integrate import AbstractIntegrator, FixedStep, integrate
+from .problem import AbstractRobotModel
+from .shooting import Newton, implicit_unknowns, shoot
+
+
+class Solution(eqx.Module):
+    """A solved configuration.
+
+    When `converged` is false every shape field (`states`, `position`, `rotation`,
+    `tip_position`, `tip_rotation`) is NaN: a failed solve is never returned as a shape.
+    `unknowns` always holds the last iterate (use it, e.g., to warm-start).
+
+    **Fields:**
+
+    - `s`: arc lengths of the output nodes, shape (nodes,). Each breakpoint appears
+      twice, before and after its transition.
+    - `states`: the model state at the nodes, shape (nodes, state).
+    - `position`: backbone positions, shape (nodes, 3), base frame.
+    - `rotation`: material frames, shape (nodes, 3, 3).
+    - `tip_position`, `tip_rotation`: the distal end's pose.
+    - `unknowns`: $y_u(0)$ found by shooting.
+    - `converged`, `residual_norm` (scaled, dimensionless), `iterations`.
+    """
+
+    s: Float[Array, " nodes"]
+    states: Float[Array, "nodes state"]
+    position: Float[Array, "nodes 3"]
+    rotation: Float[Array, "nodes 3 3"]
+    tip_position: Float[Array, "3"]
+    tip_rotation: Float[Array, "3 3"]
+    unknowns: Float[Array, " unknowns"]
+    converged: Bool[Array, ""]
+    residual_norm: Float[Array, ""]
+    iterations: Int[Array, ""]
+
+
+DEFAULT_INTEGRATOR = FixedStep()
+DEFAULT_NEWTON = Newton()
+
+
+@eqx.filter_jit
+def solve(
+    model: AbstractRobotModel,
+    q: Float[Array, " actuation"] | None = None,
+    load: Load | None = None,
+    *,
+    guess: Float[Array, " unknowns"] | None = None,
+    integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
+    newton: Newton = DEFAULT_NEWTON,
+    throw: bool = False,
+) -> Solution:
+    """Solve the static boundary-value problem of `model` by shooting.
+
+    **Arguments:**
+
+    - `model`: any [`AbstractRobotModel`][] (rod, concentric-tube, tendon, …).
+    - `q`: actuation, shape (model.num_actuators,); default: the model's rest actuation.
+    - `load`: external [`Load`][]; default: none (the robot's own weight still acts).
+    - `guess`: initial $y_u(0)$, e.g. the `unknowns` of a neighbouring solution (warm
+      start); default: the model's cold-start guess.
+    - `integrator`: [`FixedStep`][] (default, 16 RK4 steps per segment) or
+      [`Adaptive`][].
+    - `newton`: [`Newton`][] settings (tolerance, iterations, continuation).
+    - `throw`: raise a runtime error when the solve does not converge. Under `jax.vmap`
+      keep it `False` (the default) and read `converged` per element.
+
+    **Returns:** a [`Solution`][]. Derivatives of its fields with respect to the
+    model's parameters, `q` and `load` are exact derivatives of the discretised
+    solution, by the implicit function theorem at the root.
+    """
+    if q is None:
+        q = model.default_actuation()
+    if load is None:
+        load = Load()
+    q = jnp.asarray(q, dtype=jnp.result_type(float))
+    if guess is None:
+        guess = model.initial_guess(q, load)
+    # The root search itself is not differentiated; derivatives come from the IFT.
+    m0, q0, l0, g0 = jax.tree.map(
+        lambda x: jax.lax.stop_gradient(x) if eqx.is_array(x) else x,
+        (model, q, load, guess),
+    )
+    unknowns, stats = shoot(m0, q0, l0, g0, integrator, newton)
+    unknowns = implicit_unknowns(model, q, load, unknowns, integrator)
+    _, s, states = integrate(model, integrator, unknowns, q, load, dense=True)
+    position, rotation = jax.vmap(model.pose)(states)
+    ok = stats.converged
+    if throw:
+        ok = eqx.error_if(ok, ~ok, "ctr_jax.solve: the shooting problem did not converge")
+    nan_unless_ok = lambda x: jnp.where(ok, x, jnp.nan)  # noqa: E731
+    return Solution(
+        s=s,
+        states=nan_unless_ok(states),
+        position=nan_unless_ok(position),
+        rotation=nan_unless_ok(rotation),
+        tip_position=nan_unless_ok(position[-1]),
+        tip_rotation=nan_unless_ok(rotation[-1]),
+        unknowns=unknowns,
+        converged=ok,
+        residual_norm=stats.residual_norm,
+        iterations=stats.iterations,
+    )

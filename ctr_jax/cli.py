@@ -1,0 +1,204 @@
+"""The `ctr-jax` command line. Runs in float64. Angles on the command line are in
+degrees; everything else is SI."""
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+def _version():
+    from . import __version__
+
+    return __version__
+
+
+def _add_load_options(p):
+    p.add_argument("--tip-force", nargs=3, type=float, metavar=("FX", "FY", "FZ"),
+                   help="tip force in the base frame (N)")
+    p.add_argument("--tip-moment", nargs=3, type=float, metavar=("MX", "MY", "MZ"),
+                   help="tip moment in the base frame (N·m)")
+
+
+def _add_actuation_options(p):
+    p.add_argument("--alpha", nargs="+", type=float, metavar="DEG",
+                   help="tube base rotations, one per tube, innermost first (degrees)")
+    p.add_argument("--beta", nargs="+", type=float, metavar="M",
+                   help="tube base positions, one per tube, innermost first (m, <= 0)")
+    p.add_argument("--tension", nargs="+", type=float, metavar="N",
+                   help="tendon tensions, one per tendon (N)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ctr-jax",
+        description="ctr-jax: a differentiable simulator for continuum robots "
+        "(concentric-tube, tendon-driven, Cosserat rods). SI units; angles on the "
+        "command line in degrees.",
+    )
+    parser.add_argument("--version", action="version", version=f"ctr-jax {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    solve = sub.add_parser("solve", help="solve one configuration of a robot file",
+                           description="Solve one configuration of the robot in ROBOT.toml.")
+    solve.add_argument("robot", metavar="ROBOT.toml", help="robot file")
+    _add_actuation_options(solve)
+    _add_load_options(solve)
+    solve.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    solve.add_argument("--plot", metavar="FILE.png", help="draw the solved robot to a PNG")
+    solve.add_argument("--nodes", type=int, default=None,
+                       help="RK4 steps per segment (default 16)")
+
+    demo = sub.add_parser("demo", help="solve and plot a built-in robot",
+                          description="Solve a built-in robot and write its plot.")
+    demo.add_argument("--out", default="ctr-jax-demo", metavar="DIR",
+                      help="output folder (default ./ctr-jax-demo)")
+    return parser
+
+
+def _configure_jax():
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+def _load_model(path):
+    from .io import load_robot
+
+    return load_robot(path)
+
+
+def _actuation(model, args):
+    alpha = None if args.alpha is None else [math.radians(a) for a in args.alpha]
+    try:
+        q = model.actuation_from_options(alpha=alpha, beta=args.beta, tension=args.tension)
+        model.check_actuation(q)
+    except ValueError as e:
+        raise CliError(str(e)) from None
+    return q
+
+
+def _load(args):
+    from ._load import Load
+
+    return Load(
+        tip_force=args.tip_force or (0.0, 0.0, 0.0),
+        tip_moment=args.tip_moment or (0.0, 0.0, 0.0),
+    )
+
+
+def solution_json(model, sol) -> dict:
+    import numpy as np
+
+    ok = bool(sol.converged)
+    out = {
+        "robot": model.describe(),
+        "converged": ok,
+        "residual_norm": float(sol.residual_norm),
+        "iterations": int(sol.iterations),
+    }
+    if ok:
+        out["tip_position"] = np.asarray(sol.tip_position).tolist()
+        out["tip_rotation"] = np.asarray(sol.tip_rotation).tolist()
+        out["backbone"] = {
+            "s": np.asarray(sol.s).tolist(),
+            "position": np.asarray(sol.position).tolist(),
+        }
+    return out
+
+
+def cmd_solve(args) -> int:
+    from . import FixedStep, solve
+    from .plot import plot_solution
+
+    model = _load_model(args.robot)
+    q = _actuation(model, args)
+    load = _load(args)
+    integrator = FixedStep() if args.nodes is None else FixedStep(steps_per_segment=args.nodes)
+    sol = solve(model, q, load, integrator=integrator)
+    out = solution_json(model, sol)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        _print_summary(out)
+    if not out["converged"]:
+        print("ctr-jax: the solve did not converge "
+              f"(scaled residual {out['residual_norm']:.3g} after {out['iterations']} "
+              "iterations); no shape is reported", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    if args.plot:
+        _check_writable(Path(args.plot))
+        plot_solution(model, sol, args.plot)
+        if not args.json:
+            print(f"plot written to {args.plot}")
+    return EXIT_OK
+
+
+def _print_summary(out):
+    print(f"converged: {out['converged']}  (scaled residual {out['residual_norm']:.3g}, "
+          f"{out['iterations']} Newton iterations)")
+    if out["converged"]:
+        p = out["tip_position"]
+        print(f"tip position (m): [{p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}]")
+
+
+def _check_writable(path: Path):
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise CliError(f"{path}: folder {folder} does not exist")
+
+
+def cmd_demo(args) -> int:
+    from . import Load, solve
+    from .models.rod import Rod
+    from .plot import plot_solution
+
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CliError(f"--out {out}: cannot create folder ({e.strerror})") from None
+    rod = Rod.from_material(0.5, 2e-3, 200e9, poisson_ratio=0.3,
+                            sections=[(0.25, (0.0, 0.0, 0.0)), (0.25, (2.0, 0.0, 0.0))])
+    load = Load(tip_force=(0.5, 0.0, -0.3), distributed_force=(0.0, 0.2, 0.0))
+    sol = solve(rod, None, load)
+    if not bool(sol.converged):
+        print("ctr-jax demo: the solve did not converge", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    path = out / "demo.png"
+    plot_solution(rod, sol, path, title="ctr-jax demo: a precurved rod under load")
+    (out / "demo.json").write_text(json.dumps(solution_json(rod, sol)))
+    print(f"tip position (m): {[round(x, 6) for x in sol.tip_position.tolist()]}")
+    print(f"wrote {path} and {out / 'demo.json'}")
+    return EXIT_OK
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    from ._schema import RobotFileError
+
+    _configure_jax()
+    try:
+        if args.command == "solve":
+            return cmd_solve(args)
+        if args.command == "demo":
+            return cmd_demo(args)
+        raise AssertionError(args.command)  # pragma: no cover
+    except (CliError, RobotFileError) as e:
+        print(f"ctr-jax: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

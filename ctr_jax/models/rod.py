@@ -1,0 +1,233 @@
+"""Cosserat rod statics (dissertation, chapter 2).
+
+The state is $y = [p, R, n, m]$ with the internal force $n$ and moment $m$ in the
+global frame (eq. 2.15):
+
+$$p' = R v,\\quad R' = R \\hat u,\\quad n' = -f,\\quad m' = -p' \\times n - l,$$
+
+$u = K_{BT}^{-1} R^T m + u^*$ and, with shear and extension, $v = K_{SE}^{-1} R^T n +
+v^*$; the Kirchhoff rod (eq. 2.16) has $v = v^* = e_3$. The base is clamped at the
+base pose; the distal conditions are $n(\\ell) = F_\\ell$, $m(\\ell) = L_\\ell$.
+"""
+
+from typing import Literal
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .._core.problem import AbstractRobotModel, Segment
+from .._lie import hat
+from .._load import Load
+from ._sections import circular_section, shear_modulus_of
+
+
+class Rod(AbstractRobotModel):
+    """A single elastic rod, clamped at its base, under tip, point and distributed loads.
+
+    **Fields:**
+
+    - `length`: $\\ell$ (m).
+    - `bending_torsion_stiffness`: diagonal of $K_{BT}$, $[EI_{xx}, EI_{yy}, GJ]$
+      (N·m²).
+    - `shear_extension_stiffness`: diagonal of $K_{SE}$, $[GA, GA, EA]$ (N).
+    - `section_lengths`: lengths of the reference-shape sections, base first (m);
+      they add up to `length`.
+    - `section_curvatures`: constant reference curvature $u^*$ of each section (1/m),
+      shape (sections, 3); `[κ, 0, 0]` bends about the local x axis.
+    - `weight_per_length`: the rod's own distributed force, global frame (N/m).
+    - `base_position`, `base_rotation`: the pose $g(0)$ of the clamped base.
+    - `shear_extension`: `True` for the Cosserat rod (eq. 2.15), `False` for the
+      Kirchhoff rod (eq. 2.16). Static.
+
+    Build one from materials and dimensions with [`Rod.from_material`][].
+    """
+
+    length: Float[Array, ""]
+    bending_torsion_stiffness: Float[Array, "3"]
+    shear_extension_stiffness: Float[Array, "3"]
+    section_lengths: Float[Array, " sections"]
+    section_curvatures: Float[Array, "sections 3"]
+    weight_per_length: Float[Array, "3"]
+    base_position: Float[Array, "3"]
+    base_rotation: Float[Array, "3 3"]
+    shear_extension: bool = eqx.field(static=True, default=False)
+
+    @classmethod
+    def from_material(
+        cls,
+        length: float,
+        outer_diameter: float,
+        youngs_modulus: float,
+        *,
+        inner_diameter: float = 0.0,
+        shear_modulus: float | None = None,
+        poisson_ratio: float | None = None,
+        model: Literal["kirchhoff", "cosserat"] = "kirchhoff",
+        weight_per_length=(0.0, 0.0, 0.0),
+        sections=None,
+        base_position=(0.0, 0.0, 0.0),
+        base_rotation=None,
+    ) -> "Rod":
+        """A rod of circular (solid or annular) section.
+
+        **Arguments:**
+
+        - `length`, `outer_diameter`, `inner_diameter` (m); `youngs_modulus` (Pa);
+          exactly one of `shear_modulus` (Pa) and `poisson_ratio`.
+        - `model`: `"kirchhoff"` (no shear or extension) or `"cosserat"`.
+        - `sections`: optional list of `(length, curvature_vector)` pairs for a piecewise
+          constant-curvature reference shape, base first; the rod is straight beyond
+          the last one. Default: straight.
+        - `base_position`, `base_rotation`: base pose (default identity).
+        """
+        if model not in ("kirchhoff", "cosserat"):
+            raise ValueError(f"model must be 'kirchhoff' or 'cosserat', got {model!r}")
+        if not (outer_diameter > 0):
+            raise ValueError(f"outer_diameter must be positive, got {outer_diameter}")
+        if not (0 <= inner_diameter < outer_diameter):
+            raise ValueError(
+                f"inner_diameter must lie in [0, outer_diameter), got {inner_diameter}"
+            )
+        if not (length > 0):
+            raise ValueError(f"length must be positive, got {length}")
+        E = jnp.asarray(youngs_modulus, dtype=jnp.result_type(float))
+        G = shear_modulus_of(E, shear_modulus, poisson_ratio)
+        area, second_moment = circular_section(outer_diameter, inner_diameter)
+        lengths, curvatures = _sections_array(length, sections)
+        return cls(
+            length=jnp.asarray(length, dtype=jnp.result_type(float)),
+            bending_torsion_stiffness=jnp.stack(
+                [E * second_moment, E * second_moment, 2.0 * G * second_moment]
+            ),
+            shear_extension_stiffness=jnp.stack([G * area, G * area, E * area]),
+            section_lengths=lengths,
+            section_curvatures=curvatures,
+            weight_per_length=jnp.asarray(weight_per_length, dtype=jnp.result_type(float)),
+            base_position=jnp.asarray(base_position, dtype=jnp.result_type(float)),
+            base_rotation=jnp.eye(3)
+            if base_rotation is None
+            else jnp.asarray(base_rotation, dtype=jnp.result_type(float)),
+            shear_extension=(model == "cosserat"),
+        )
+
+    # --- structure -----------------------------------------------------------------------
+
+    @property
+    def num_states(self) -> int:
+        return 18
+
+    @property
+    def num_unknowns(self) -> int:
+        return 6
+
+    @property
+    def num_actuators(self) -> int:
+        return 0
+
+    def num_segments(self, load: Load) -> int:
+        return self.section_lengths.shape[0] + load.num_point_loads
+
+    # --- the problem ---------------------------------------------------------------------
+
+    def _section_ends(self):
+        return jnp.cumsum(self.section_lengths)
+
+    def _interior_candidates(self, load: Load):
+        ends = self._section_ends()
+        return jnp.concatenate([ends[:-1], load.point_arc_lengths])
+
+    def breakpoints(self, q, load):
+        interior = jnp.sort(self._interior_candidates(load))
+        zero = jnp.zeros((1,), self.length.dtype)
+        return jnp.concatenate([zero, interior, self.length[None]])
+
+    def initial_state(self, unknowns, q, load):
+        return jnp.concatenate(
+            [self.base_position, self.base_rotation.reshape(9), unknowns]
+        )
+
+    def _precurvature(self, s_mid):
+        ends = self._section_ends()
+        index = jnp.sum(s_mid > ends[:-1])
+        return self.section_curvatures[index]
+
+    def strains(self, y, s_mid):
+        """Body-frame $v$ and $u$ from the state (constitutive law, eq. 2.12)."""
+        R = y[3:12].reshape(3, 3)
+        n, m = y[12:15], y[15:18]
+        u = (R.T @ m) / self.bending_torsion_stiffness + self._precurvature(s_mid)
+        if self.shear_extension:
+            v = (R.T @ n) / self.shear_extension_stiffness + jnp.array([0.0, 0.0, 1.0])
+        else:
+            v = jnp.array([0.0, 0.0, 1.0], dtype=y.dtype)
+        return v, u
+
+    def vector_field(self, s, y, q, load, segment: Segment):
+        R = y[3:12].reshape(3, 3)
+        n = y[12:15]
+        v, u = self.strains(y, segment.midpoint)
+        dp = R @ v
+        dR = R @ hat(u)
+        f = load.distributed_force + self.weight_per_length
+        dn = -f
+        dm = -jnp.cross(dp, n) - load.distributed_moment
+        return jnp.concatenate([dp, dR.reshape(9), dn, dm])
+
+    def jump(self, k, s, y, q, load):
+        # Identify which interior candidate this breakpoint is, so a point load that
+        # coincides with a section boundary is applied exactly once.
+        num_bounds = self.section_lengths.shape[0] - 1
+        which = jnp.argsort(self._interior_candidates(load))[k - 1]
+        is_load = which - num_bounds == jnp.arange(load.num_point_loads)
+        force = jnp.sum(jnp.where(is_load[:, None], load.point_forces, 0.0), axis=0)
+        moment = jnp.sum(jnp.where(is_load[:, None], load.point_moments, 0.0), axis=0)
+        # Equilibrium of an element around s: n(s+) = n(s-) - F, m(s+) = m(s-) - L.
+        return y.at[12:15].add(-force).at[15:18].add(-moment)
+
+    def residual(self, y_end, q, load):
+        return jnp.concatenate(
+            [y_end[12:15] - load.tip_force, y_end[15:18] - load.tip_moment]
+        )
+
+    def residual_scale(self, q, load):
+        EI = self.bending_torsion_stiffness[0]
+        force = EI / self.length**2
+        moment = EI / self.length
+        return jnp.concatenate([jnp.full(3, force), jnp.full(3, moment)])
+
+    def pose(self, y):
+        return y[:3], y[3:12].reshape(3, 3)
+
+    # --- outputs ---------------------------------------------------------------------------
+
+    def internal_wrench(self, states):
+        """Internal force $n$ and moment $m$ (global frame) at the solution's nodes."""
+        return states[..., 12:15], states[..., 15:18]
+
+
+def _sections_array(length, sections):
+    if not sections:
+        return (
+            jnp.asarray([length], dtype=jnp.result_type(float)),
+            jnp.zeros((1, 3), jnp.result_type(float)),
+        )
+    lengths = [float(sec[0]) for sec in sections]
+    curvatures = [np.asarray(sec[1], dtype=float).reshape(3) for sec in sections]
+    total = sum(lengths)
+    if any(not (x > 0) for x in lengths):
+        raise ValueError(f"section lengths must be positive, got {lengths}")
+    if total > length * (1 + 1e-12):
+        raise ValueError(
+            f"section lengths add up to {total} m, more than the rod length {length} m"
+        )
+    if total < length * (1 - 1e-12):
+        lengths.append(length - total)
+        curvatures.append(np.zeros(3))
+    else:
+        lengths[-1] += length - total
+    return (
+        jnp.asarray(lengths, dtype=jnp.result_type(float)),
+        jnp.asarray(np.stack(curvatures), dtype=jnp.result_type(float)),
+    )

@@ -1,0 +1,71 @@
+"""Plots of solved robots (matplotlib, no screen needed)."""
+
+import numpy as np
+
+
+def _matplotlib():
+    import matplotlib
+
+    if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
+        try:
+            matplotlib.use("Agg")
+        except Exception:  # pragma: no cover - a backend is already in use
+            pass
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_solution(model, solution, path=None, *, title=None):
+    """Draw a solved robot: a 3D view and its three projections (x–z, y–z, x–y).
+
+    **Arguments:**
+
+    - `model`: the robot model (it chooses what to draw: backbone, tubes, tendons).
+    - `solution`: a converged [`Solution`][].
+    - `path`: write a PNG there if given.
+
+    **Returns:** the matplotlib figure.
+    """
+    plt = _matplotlib()
+    layers = [(label, np.asarray(p)) for label, p in model.plot_layers(solution)]
+    fig = plt.figure(figsize=(11, 8))
+    ax3 = fig.add_subplot(2, 2, 1, projection="3d")
+    views = [(0, 2, "x (m)", "z (m)"), (1, 2, "y (m)", "z (m)"), (0, 1, "x (m)", "y (m)")]
+    axes2 = [fig.add_subplot(2, 2, i + 2) for i in range(3)]
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (label, p) in enumerate(layers):
+        c = colors[i % len(colors)]
+        lw = 3.0 if i == 0 else 1.5
+        ax3.plot(p[:, 0], p[:, 1], p[:, 2], color=c, lw=lw, label=label)
+        for ax, (a, b, _, _) in zip(axes2, views):
+            ax.plot(p[:, a], p[:, b], color=c, lw=lw, label=label)
+    tip = np.asarray(solution.tip_position)
+    ax3.scatter(*tip, color="k", s=20)
+    ax3.set_xlabel("x (m)")
+    ax3.set_ylabel("y (m)")
+    ax3.set_zlabel("z (m)")
+    _equal_3d(ax3, np.concatenate([p for _, p in layers]))
+    for ax, (_, _, xl, yl) in zip(axes2, views):
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, alpha=0.3)
+    ax3.legend(loc="upper left", fontsize=8)
+    fig.suptitle(title or f"{type(model).__name__}: tip at {np.round(tip, 4)} m")
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig
+
+
+def _equal_3d(ax, points):
+    points = points[np.all(np.isfinite(points), axis=1)]
+    if len(points) == 0:
+        return
+    lo, hi = points.min(0), points.max(0)
+    centre, half = (lo + hi) / 2, max((hi - lo).max() / 2, 1e-6)
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
