@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from .._custom_types import Actuation, Mat3, State, Unknowns, Vec3
 from .._load import Load
@@ -155,3 +155,25 @@ class AbstractRobotModel(eqx.Module):
     def describe(self) -> dict:
         """A JSON-ready summary of the robot for reports."""
         return {"type": type(self).__name__}
+
+    # --- actuation space (workspace sampling, control) -----------------------------------
+
+    def actuation_bounds(self) -> tuple[Actuation, Actuation]:
+        """Lower and upper bounds of each actuator (a box around the admissible set).
+        Models with actuators override this."""
+        if self.num_actuators == 0:
+            return jnp.zeros(0), jnp.zeros(0)
+        raise NotImplementedError(f"{type(self).__name__} declares no actuation bounds")
+
+    def actuation_from_unit(self, unit: Float[Array, " actuation"]) -> Actuation:
+        """Map a point of the unit cube $[0, 1]^{n_q}$ onto an admissible actuation
+        (for workspace sampling). Default: affine onto `actuation_bounds`; models whose
+        admissible set is not a box (the ordered β of concentric tubes) override it."""
+        lo, hi = self.actuation_bounds()
+        return lo + unit * (hi - lo)
+
+    def is_admissible(self, q: Actuation) -> Bool[Array, ""]:
+        """Whether `q` satisfies the actuation constraints (traceable). Default: inside
+        `actuation_bounds`."""
+        lo, hi = self.actuation_bounds()
+        return jnp.all((q >= lo) & (q <= hi))
