@@ -59,6 +59,13 @@ def _safe_norm(w: Vec3) -> tuple[Float[Array, ""], Float[Array, ""]]:
     return jnp.where(small, 0.0, theta), small
 
 
+def _safe_length(x):
+    """|x| with a finite derivative at x = 0 (where it is set to zero)."""
+    x2 = jnp.dot(x, x)
+    positive = x2 > 1e-300
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x2, 1.0)), 0.0)
+
+
 def _so3_coefficients(w: Vec3):
     """$A = \\sin\\theta/\\theta$, $B = (1-\\cos\\theta)/\\theta^2$,
     $C = (\\theta - \\sin\\theta)/\\theta^3$, with Taylor series near zero."""
@@ -93,7 +100,7 @@ def log_so3(R: Mat3) -> Vec3:
     """
     cos_theta = jnp.clip(0.5 * (jnp.trace(R) - 1.0), -1.0, 1.0)
     skew = vee(R)  # = sin(theta) * axis
-    sin_theta = jnp.linalg.norm(skew)
+    sin_theta = _safe_length(skew)
     theta = jnp.arctan2(sin_theta, cos_theta)
     near_zero = theta < _SMALL
     near_pi = cos_theta < -0.99
@@ -106,7 +113,7 @@ def log_so3(R: Mat3) -> Vec3:
     diag = jnp.diagonal(sym)
     k = jnp.argmax(diag)
     col = sym[:, k] / jnp.sqrt(jnp.maximum(diag[k], 1e-30))
-    axis = col / jnp.maximum(jnp.linalg.norm(col), 1e-30)
+    axis = col / jnp.maximum(_safe_length(col), 1e-30)
     axis = jnp.where(jnp.dot(axis, skew) < 0.0, -axis, axis)
     return jnp.where(near_zero, small, jnp.where(near_pi, theta * axis, generic))
 

@@ -1,0 +1,247 @@
+"""Tendon routes: where a tendon crosses the backbone's cross section (eq. 4.8).
+
+A route gives $r_i(s) = [x_i(s), y_i(s), 0]^T$ in the attached backbone frame together
+with $\\dot r_i$ and $\\ddot r_i$, which the coupled model needs in eq. 4.14.
+"""
+
+import abc
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from .._custom_types import Vec3
+
+
+def _as_float(x) -> Array:
+    return jnp.asarray(x, dtype=jnp.result_type(float))
+
+
+def _concrete(x):
+    """`x` as a NumPy array, or `None` while it is being traced."""
+    if isinstance(x, jax.core.Tracer):
+        return None
+    return np.asarray(x)
+
+
+def _planar(x, y):
+    zero = jnp.zeros_like(x)
+    return jnp.stack([x, y, zero])
+
+
+class AbstractRoute(eqx.Module):
+    """The path of one tendon in the backbone's cross section.
+
+    Subclasses implement `__call__(s) -> (r, dr, ddr)`, each a 3-vector in the
+    attached frame with zero $z$ entry, and `radius_range(end)`, the smallest and
+    largest distance $\\|r(s)\\|$ from the backbone centroid on $[0, \\text{end}]$
+    (used to refuse routes through the centroid or outside the cross section).
+    """
+
+    @abc.abstractmethod
+    def __call__(self, s) -> tuple[Vec3, Vec3, Vec3]:
+        """$r(s)$, $\\dot r(s)$ and $\\ddot r(s)$ (m, dimensionless, 1/m)."""
+
+    @abc.abstractmethod
+    def radius_range(self, end: float) -> tuple[float, float]:
+        """(min, max) of $\\|r(s)\\|$ over $s \\in [0, \\text{end}]$ (concrete values)."""
+
+    def describe(self) -> dict:
+        return {"route": type(self).__name__}
+
+
+class StraightRoute(AbstractRoute):
+    """A tendon parallel to the backbone at a fixed offset, $r = [x, y, 0]$ (Table
+    4.1, tendons 1–4).
+
+    **Arguments:**
+
+    - `offset`: $[x, y]$ in the backbone frame (m).
+    """
+
+    offset: Float[Array, "2"]
+
+    def __init__(self, offset: ArrayLike):
+        offset = _as_float(offset)
+        if offset.shape != (2,):
+            raise ValueError(f"offset must be [x, y], got shape {offset.shape}")
+        self.offset = offset
+
+    def __call__(self, s):
+        r = _planar(self.offset[0], self.offset[1])
+        zero = jnp.zeros(3, r.dtype)
+        return r, zero, zero
+
+    def radius_range(self, end):
+        radius = float(np.hypot(*np.asarray(self.offset)))
+        return radius, radius
+
+
+class HelicalRoute(AbstractRoute):
+    """A helix around the backbone: $r = \\rho [\\cos\\theta, \\sin\\theta, 0]$ with
+    $\\theta = 2\\pi k s + \\varphi$ (Table 4.1, tendon 5 with $k = 1/\\ell$).
+
+    Positive `turns_per_length` winds counter-clockwise seen from the base looking
+    along $+z$: a right-handed helix.
+
+    **Arguments:**
+
+    - `radius`: $\\rho$ (m).
+    - `turns_per_length`: $k$ (turns per metre, 1/m); negative for a left-handed helix.
+    - `phase`: $\\varphi$ (rad), the angle at $s = 0$ from the local $x$ axis.
+    """
+
+    radius: Float[Array, ""]
+    turns_per_length: Float[Array, ""]
+    phase: Float[Array, ""]
+
+    def __init__(self, radius, turns_per_length, phase=0.0):
+        self.radius = _as_float(radius)
+        self.turns_per_length = _as_float(turns_per_length)
+        self.phase = _as_float(phase)
+
+    def __call__(self, s):
+        rate = 2.0 * jnp.pi * self.turns_per_length
+        theta = rate * s + self.phase
+        c, sn = jnp.cos(theta), jnp.sin(theta)
+        rho = self.radius
+        r = _planar(rho * c, rho * sn)
+        dr = _planar(-rho * rate * sn, rho * rate * c)
+        ddr = _planar(-rho * rate**2 * c, -rho * rate**2 * sn)
+        return r, dr, ddr
+
+    def radius_range(self, end):
+        radius = abs(float(self.radius))
+        return radius, radius
+
+
+class PolynomialAngleRoute(AbstractRoute):
+    """A tendon at a fixed radius whose angle is a polynomial in $s$ (eq. 4.28):
+    $r = \\rho [\\cos\\theta(s), \\sin\\theta(s), 0]$,
+    $\\theta(s) = c_0 + c_1 s + c_2 s^2 + \\dots$ ($s$ in m, $\\theta$ in rad).
+
+    **Arguments:**
+
+    - `radius`: $\\rho$ (m).
+    - `coefficients`: $[c_0, c_1, \\dots]$, lowest order first.
+    """
+
+    radius: Float[Array, ""]
+    coefficients: Float[Array, " degree+1"]
+
+    def __init__(self, radius, coefficients):
+        self.radius = _as_float(radius)
+        coefficients = _as_float(coefficients)
+        if coefficients.ndim != 1 or coefficients.shape[0] == 0:
+            raise ValueError(
+                f"coefficients must be a non-empty list, got shape {coefficients.shape}"
+            )
+        self.coefficients = coefficients
+
+    def _angle(self, s):
+        # Horner's scheme for theta, theta', theta''.
+        c = self.coefficients
+        theta = jnp.zeros_like(s) + c[-1]
+        d1 = jnp.zeros_like(theta)
+        d2 = jnp.zeros_like(theta)
+        for k in range(c.shape[0] - 2, -1, -1):
+            d2 = d2 * s + 2.0 * d1
+            d1 = d1 * s + theta
+            theta = theta * s + c[k]
+        return theta, d1, d2
+
+    def __call__(self, s):
+        theta, d1, d2 = self._angle(s)
+        c, sn = jnp.cos(theta), jnp.sin(theta)
+        rho = self.radius
+        r = _planar(rho * c, rho * sn)
+        dr = _planar(-rho * d1 * sn, rho * d1 * c)
+        ddr = _planar(
+            -rho * (d2 * sn + d1**2 * c), rho * (d2 * c - d1**2 * sn)
+        )
+        return r, dr, ddr
+
+    def radius_range(self, end):
+        radius = abs(float(self.radius))
+        return radius, radius
+
+
+class TabulatedRoute(AbstractRoute):
+    """A route through sampled points $(s_j, x_j, y_j)$, interpolated by a natural cubic
+    spline in each coordinate (continuous $r$, $\\dot r$ and $\\ddot r$; analytic
+    derivatives). Beyond the samples the end cubics are extended.
+
+    **Arguments:**
+
+    - `arc_lengths`: $s_j$, strictly increasing, at least two (m). They should cover
+      $[0, \\text{end}]$ of the tendon.
+    - `offsets`: $[x_j, y_j]$, shape (samples, 2) (m).
+
+    The spline's second derivatives are computed here with `jax.numpy`, so a route
+    built inside a traced function is differentiable with respect to its samples.
+    """
+
+    arc_lengths: Float[Array, " samples"]
+    offsets: Float[Array, "samples 2"]
+    second_derivatives: Float[Array, "samples 2"]
+
+    def __init__(self, arc_lengths: ArrayLike, offsets: ArrayLike):
+        s = _as_float(arc_lengths)
+        xy = _as_float(offsets)
+        if s.ndim != 1 or s.shape[0] < 2:
+            raise ValueError(
+                f"arc_lengths must list at least two samples, got shape {s.shape}"
+            )
+        if xy.shape != (s.shape[0], 2):
+            raise ValueError(
+                f"offsets must have shape ({s.shape[0]}, 2) to match arc_lengths, "
+                f"got {xy.shape}"
+            )
+        s_np = _concrete(s)
+        if s_np is not None and not np.all(np.diff(s_np) > 0):
+            raise ValueError(
+                f"arc_lengths must be strictly increasing, got {s_np.tolist()}"
+            )
+        self.arc_lengths = s
+        self.offsets = xy
+        self.second_derivatives = _natural_spline_moments(s, xy)
+
+    def __call__(self, s):
+        x, y, M = self.arc_lengths, self.offsets, self.second_derivatives
+        i = jnp.clip(jnp.searchsorted(x, s, side="right") - 1, 0, x.shape[0] - 2)
+        h = x[i + 1] - x[i]
+        a = (x[i + 1] - s) / h
+        b = (s - x[i]) / h
+        y0, y1, m0, m1 = y[i], y[i + 1], M[i], M[i + 1]
+        val = a * y0 + b * y1 + ((a**3 - a) * m0 + (b**3 - b) * m1) * h**2 / 6.0
+        d1 = (y1 - y0) / h - (3.0 * a**2 - 1.0) * h * m0 / 6.0 + (
+            3.0 * b**2 - 1.0
+        ) * h * m1 / 6.0
+        d2 = a * m0 + b * m1
+        return _planar(val[0], val[1]), _planar(d1[0], d1[1]), _planar(d2[0], d2[1])
+
+    def radius_range(self, end):
+        grid = np.linspace(0.0, float(end), 1025)
+        samples = np.asarray(self.arc_lengths)
+        grid = np.concatenate([grid, samples[(samples >= 0) & (samples <= end)]])
+        r = np.asarray(jax.vmap(lambda t: self(t)[0])(jnp.asarray(grid)))
+        radius = np.hypot(r[:, 0], r[:, 1])
+        return float(radius.min()), float(radius.max())
+
+
+def _natural_spline_moments(s, values):
+    """Second derivatives $M_j$ of the natural cubic spline through `values` at `s`."""
+    n = s.shape[0]
+    if n == 2:
+        return jnp.zeros_like(values)
+    h = jnp.diff(s)
+    slopes = jnp.diff(values, axis=0) / h[:, None]
+    rhs = 6.0 * (slopes[1:] - slopes[:-1])  # (n-2, 2)
+    main = 2.0 * (h[:-1] + h[1:])
+    off = h[1:-1]
+    A = jnp.diag(main) + jnp.diag(off, 1) + jnp.diag(off, -1)
+    inner = jnp.linalg.solve(A, rhs)
+    zero = jnp.zeros((1, values.shape[1]), values.dtype)
+    return jnp.concatenate([zero, inner, zero], axis=0)

@@ -1,0 +1,85 @@
+"""The command line: JSON output against the elastica, exit codes, clean errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from elastica import cantilever_tip
+
+from ctr_jax.cli import main
+
+ROBOT = "robots/cantilever.toml"
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "ctr_jax", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_solve_json_matches_the_elastica(capsys):
+    EI = 200e9 * np.pi * (2e-3) ** 4 / 64
+    L, alpha = 0.5, 2.0
+    P = alpha * EI / L**2
+    code = main(["solve", ROBOT, "--tip-force", str(P), "0", "0", "--json", "--nodes", "64"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0
+    for key in ["converged", "residual_norm", "iterations", "tip_position", "tip_rotation",
+                "backbone"]:
+        assert key in out, key
+    x, z, _ = cantilever_tip(alpha)
+    assert np.isclose(out["tip_position"][0], x * L, rtol=1e-6)
+    assert np.isclose(out["tip_position"][2], z * L, rtol=1e-6)
+    assert np.asarray(out["tip_rotation"]).shape == (3, 3)
+    assert len(out["backbone"]["s"]) == len(out["backbone"]["position"])
+
+
+def test_plot_is_written(tmp_path, capsys):
+    png = tmp_path / "rod.png"
+    assert main(["solve", ROBOT, "--tip-moment", "0", "0.1", "0", "--plot", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+
+
+def test_non_convergence_exits_1_without_a_shape(tmp_path, capsys, monkeypatch):
+    import ctr_jax
+
+    real = ctr_jax.solve
+
+    def failing(*args, **kwargs):
+        kwargs["newton"] = ctr_jax.Newton(max_steps=1, continuation=False)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ctr_jax, "solve", failing)
+    code = main(["solve", ROBOT, "--tip-force", "80", "0", "0", "--json"])
+    captured = capsys.readouterr()
+    out = json.loads(captured.out)
+    assert code == 1 and out["converged"] is False
+    assert "tip_position" not in out and "backbone" not in out
+    assert "did not converge" in captured.err
+
+
+def test_help_version_and_bad_input_exit_codes(tmp_path):
+    assert run("--help").returncode == 0
+    version = run("--version")
+    assert version.returncode == 0 and version.stdout.startswith("ctr-jax ")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('type = "rod"\n[rod]\nlength = -1\n')
+    result = run("solve", str(bad))
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    assert result.stderr.strip().count("\n") == 0, "one line"
+    assert "length = -1.0: must be positive" in result.stderr
+    missing = run("solve", str(tmp_path / "none.toml"))
+    assert missing.returncode == 2 and "no such file" in missing.stderr
+
+
+@pytest.mark.parametrize("flag", [["--alpha", "10"], ["--tension", "1"]])
+def test_actuation_flags_a_rod_does_not_take(flag, capsys):
+    assert main(["solve", ROBOT, *flag]) == 2
+    assert "has no such actuation" in capsys.readouterr().err
+
+
+def test_demo_writes_its_plot(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "demo")]) == 0
+    assert (tmp_path / "demo" / "demo.png").exists()

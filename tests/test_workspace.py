@@ -1,0 +1,501 @@
+"""Workspace sampling: admissible samples, reproducibility, resumable output folders,
+sharding, failures kept, clear errors.
+
+Every solve here goes through one of three compiled chunk solvers (the moment-actuated
+rod below with `INTEGRATOR` and chunks of `CHUNK`, the `Rod` with the command line's
+defaults, and the same in a two-device subprocess), so keep `CHUNK` and the settings
+unchanged when adding tests, and ask for at least `CHUNK` samples.
+"""
+
+import argparse
+import io
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctr_jax
+from ctr_jax import AbstractRobotModel, workspace
+from ctr_jax._workspace_sequences import halton, sobol
+from ctr_jax.io import load_robot
+
+CHUNK = 8
+INTEGRATOR = ctr_jax.FixedStep(steps_per_segment=8)
+LENGTH, DIAMETER, YOUNGS = 0.5, 2e-3, 200e9
+
+
+class MomentRod(AbstractRobotModel):
+    """A clamped rod whose actuation is the bending moment $[M_x, M_y]$ (base frame)
+    applied at its tip, $|M_i| \\le$ `max_moment`. With `ordered`, also $M_x \\le M_y$:
+    an admissible set that is not a box (like the ordered β of concentric tubes)."""
+
+    rod: ctr_jax.Rod
+    max_moment: jax.Array
+    ordered: jax.Array  # a bool array, not a static flag: both variants share a compile
+
+    @property
+    def num_states(self):
+        return self.rod.num_states
+
+    @property
+    def num_unknowns(self):
+        return self.rod.num_unknowns
+
+    @property
+    def num_actuators(self):
+        return 2
+
+    def num_segments(self, load):
+        return self.rod.num_segments(load)
+
+    def breakpoints(self, q, load):
+        return self.rod.breakpoints(q, load)
+
+    def initial_state(self, unknowns, q, load):
+        return self.rod.initial_state(unknowns, q, load)
+
+    def vector_field(self, s, y, q, load, segment):
+        return self.rod.vector_field(s, y, q, load, segment)
+
+    def jump(self, k, s, y, q, load):
+        return self.rod.jump(k, s, y, q, load)
+
+    def residual(self, y_end, q, load):
+        actuated = jnp.concatenate([jnp.zeros(3, q.dtype), q, jnp.zeros(1, q.dtype)])
+        return self.rod.residual(y_end, q, load) - actuated
+
+    def residual_scale(self, q, load):
+        return self.rod.residual_scale(q, load)
+
+    def pose(self, y):
+        return self.rod.pose(y)
+
+    def actuation_bounds(self):
+        return -self.max_moment * jnp.ones(2), self.max_moment * jnp.ones(2)
+
+    def actuation_from_unit(self, unit):
+        lo, hi = self.actuation_bounds()
+        first = jnp.where(self.ordered, unit[0] * unit[1], unit[0])
+        return lo + jnp.stack([first, unit[1]]) * (hi - lo)
+
+    def is_admissible(self, q):
+        lo, hi = self.actuation_bounds()
+        inside = jnp.all((q >= lo) & (q <= hi))
+        return inside & ((q[0] <= q[1]) | ~self.ordered)
+
+
+def moment_rod(ordered=False, max_moment=0.2):
+    rod = ctr_jax.Rod.from_material(LENGTH, DIAMETER, YOUNGS, poisson_ratio=0.3)
+    return MomentRod(rod, jnp.asarray(max_moment), jnp.asarray(ordered))
+
+
+def run(model, samples, **kwargs):
+    kwargs.setdefault("chunk_size", CHUNK)
+    kwargs.setdefault("integrator", INTEGRATOR)
+    kwargs.setdefault("devices", 1)
+    return workspace.sample(model, samples, **kwargs)
+
+
+def assert_same(a, b, what):
+    for field in ("index", "actuation", "converged", "iterations"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field),
+                                      err_msg=f"{what}: {field}")
+    for field in ("tip_position", "tip_rotation", "residual_norm"):
+        np.testing.assert_allclose(getattr(a, field), getattr(b, field), rtol=1e-12,
+                                   atol=1e-15, err_msg=f"{what}: {field}")
+
+
+# --- sequences and admissibility ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("dim", [1, 2, 6, 21])
+def test_sequences_match_scipy(dim):
+    qmc = pytest.importorskip("scipy.stats.qmc")
+    np.testing.assert_array_equal(
+        sobol(64, dim), qmc.Sobol(dim, scramble=False).random(64), err_msg="Sobol points"
+    )
+    np.testing.assert_allclose(
+        halton(64, dim), qmc.Halton(dim, scramble=False).random(64), atol=1e-15,
+        err_msg="Halton points",
+    )
+    np.testing.assert_array_equal(sobol(5, dim, start=59), sobol(64, dim)[59:],
+                                  err_msg="Sobol points from an offset")
+
+
+@pytest.mark.parametrize("scheme", ["random", "sobol", "halton", "grid"])
+@pytest.mark.parametrize("bounds", [None, ([-0.1, -0.2], [0.2, 0.05])])
+def test_every_sample_admissible(scheme, bounds):
+    model = moment_rod(ordered=True)
+    q = workspace.draw_actuations(model, 50, scheme=scheme, seed=3, bounds=bounds)
+    expected = 49 if scheme == "grid" else 50
+    if scheme == "grid" and bounds is not None:
+        assert 0 < q.shape[0] <= expected, "grid points kept inside the bounds"
+    else:
+        assert q.shape == (expected, 2), "number of samples"
+    ok = jax.vmap(model.is_admissible)(jnp.asarray(q))
+    assert bool(jnp.all(ok)), "every sample is an admissible actuation"
+    if bounds is not None:
+        assert np.all(q >= np.array(bounds[0])) and np.all(q <= np.array(bounds[1])), (
+            "every sample lies inside the user bounds"
+        )
+    if scheme != "grid":  # a space-filling sample covers the admissible set
+        dense = workspace.draw_actuations(model, 4000, scheme="random", bounds=bounds)
+        span, full = q.max(0) - q.min(0), dense.max(0) - dense.min(0)
+        assert np.all(span > 0.6 * full), "samples spread over the admissible set"
+
+
+def test_same_seed_same_samples():
+    model = moment_rod()
+    for scheme in ("random", "sobol", "halton"):
+        a = workspace.draw_actuations(model, 40, scheme=scheme, seed=7)
+        b = workspace.draw_actuations(model, 40, scheme=scheme, seed=7)
+        c = workspace.draw_actuations(model, 40, scheme=scheme, seed=8)
+        np.testing.assert_array_equal(a, b, err_msg=f"{scheme}: same seed")
+        assert not np.allclose(a, c), f"{scheme}: another seed gives other samples"
+    r1 = run(model, 16, seed=5)
+    r2 = run(model, 16, seed=5)
+    assert_same(r1, r2, "two runs with one seed")
+
+
+# --- solving ---------------------------------------------------------------------------------
+
+
+def test_tip_moment_gives_circular_arcs():
+    """A tip moment perpendicular to the rod bends it into a circular arc of curvature
+    $|M|/EI$: the tip lies at chord $2\\sin(\\kappa\\ell/2)/\\kappa$ from the base."""
+    model = moment_rod()
+    before = workspace._TRACE_COUNT[0]
+    result = run(model, 3 * CHUNK + 3, scheme="sobol")  # 4 chunks, the last one padded
+    assert workspace._TRACE_COUNT[0] - before <= 1, "the chunk solver compiles once"
+    assert result.num_samples == 3 * CHUNK + 3
+    assert result.converged.all(), "every moment-actuated sample converges"
+    np.testing.assert_array_equal(result.index, np.arange(result.num_samples))
+    EI = float(model.rod.bending_torsion_stiffness[0])
+    kappa = np.linalg.norm(result.actuation, axis=1) / EI
+    chord = np.where(kappa > 0, 2 * np.sin(kappa * LENGTH / 2) / np.maximum(kappa, 1e-300),
+                     LENGTH)
+    np.testing.assert_allclose(np.linalg.norm(result.tip_position, axis=1), chord,
+                               rtol=1e-5,  # 8 RK4 steps
+                               err_msg="tip distance from the base (chord)")
+    R = result.tip_rotation
+    np.testing.assert_allclose(np.einsum("nij,nik->njk", R, R),
+                               np.broadcast_to(np.eye(3), R.shape), atol=1e-6,
+                               err_msg="tip rotations are orthonormal")
+    np.testing.assert_allclose(result.last_iterate_tip_position, result.tip_position,
+                               err_msg="last iterate of a converged sample is its tip")
+    summary = result.summary()
+    assert summary["failed"] == 0 and summary["failure_rate"] == 0.0
+    assert summary["reach"] == pytest.approx(chord.max(), rel=1e-5), "reach"
+
+
+# --- the output folder -------------------------------------------------------------------------
+
+
+def test_output_folder(tmp_path):
+    model = moment_rod()
+    out = tmp_path / "ws"
+    result = run(model, 2 * CHUNK + 1, out=out, scheme="halton", seed=1)
+    manifest = json.loads((out / "manifest.json").read_text())
+    settings = manifest["settings"]
+    assert settings["scheme"] == "halton" and settings["seed"] == 1
+    assert settings["samples"] == 2 * CHUNK + 1 and settings["chunk_size"] == CHUNK
+    assert settings["bounds"]["lower"] == [-0.2, -0.2]
+    assert "version" in " ".join(manifest), "the manifest records versions"
+    chunks = sorted((out / "chunks").glob("chunk-*.npz"))
+    assert len(chunks) == 3, "one file per chunk"
+    with np.load(chunks[-1]) as f:  # readable with NumPy alone
+        assert set(f.files) >= {"actuation", "tip_position", "tip_rotation", "converged",
+                                "residual_norm", "index"}
+        np.testing.assert_array_equal(f["index"], [2 * CHUNK])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["samples"] == 2 * CHUNK + 1 and summary["failed"] == 0
+    assert summary["reach"] == pytest.approx(result.summary()["reach"])
+    box = np.array([summary["bounding_box"]["min"], summary["bounding_box"]["max"]])
+    np.testing.assert_allclose(box, [result.tip_position.min(0),
+                                     result.tip_position.max(0)], err_msg="bounding box")
+    assert (out / "workspace.png").stat().st_size > 10_000, "the plot is written"
+    assert_same(workspace.load_workspace(out), result, "reading the folder back")
+    assert not list(out.rglob("*.tmp-*")), "no temporary files are left"
+
+
+class Killed(Exception):
+    pass
+
+
+def test_killed_and_resumed_run_equals_uninterrupted(tmp_path, monkeypatch):
+    model = moment_rod(ordered=True)
+    n = 4 * CHUNK + 2  # 5 chunks
+    reference = run(model, n, scheme="random", seed=11)
+
+    out = tmp_path / "ws"
+
+    def kill_after_two(k):
+        if k == 1:
+            raise Killed
+
+    monkeypatch.setattr(workspace, "_on_chunk_written", kill_after_two)
+    with pytest.raises(Killed):
+        run(model, n, out=out, seed=11)
+    monkeypatch.setattr(workspace, "_on_chunk_written", lambda k: None)
+    assert len(list((out / "chunks").glob("chunk-*.npz"))) == 2
+    assert not (out / "summary.json").exists()
+    # A kill in the middle of a write leaves a temporary file behind.
+    (out / "chunks" / ".chunk-000002.npz.tmp-99999").write_bytes(b"half a file")
+
+    solved = []
+    dispatch = workspace._ChunkSolver.dispatch
+
+    def recording_dispatch(self, k):
+        solved.append(k)
+        return dispatch(self, k)
+
+    monkeypatch.setattr(workspace._ChunkSolver, "dispatch", recording_dispatch)
+    resumed = run(model, n, out=out, seed=11, resume=True)
+    assert solved == [2, 3, 4], "finished chunks are not solved again"
+    assert_same(resumed, reference, "resumed run")
+    assert_same(workspace.load_workspace(out), reference, "resumed folder")
+    assert not list(out.rglob("*.tmp-*")), "leftover temporary files are removed"
+
+    # A lost chunk file is redone, and only it.
+    (out / "chunks" / "chunk-000001.npz").unlink()
+    solved.clear()
+    again = run(model, n, out=out, seed=11, resume=True)
+    assert solved == [1]
+    assert_same(again, reference, "run resumed after losing a chunk")
+    assert json.loads((out / "summary.json").read_text())["samples"] == n
+
+    # Resuming a finished run solves nothing.
+    solved.clear()
+    run(model, n, out=out, seed=11, resume=True)
+    assert solved == []
+
+
+def test_resume_checks_the_manifest(tmp_path):
+    model = moment_rod()
+    out = tmp_path / "ws"
+    run(model, CHUNK, out=out, seed=1, plot=False)
+    with pytest.raises(ValueError, match="already holds a workspace run"):
+        run(model, CHUNK, out=out, seed=1)
+    with pytest.raises(ValueError, match="seed: stored 1, now 2"):
+        run(model, CHUNK, out=out, seed=2, resume=True)
+    with pytest.raises(ValueError, match="samples"):
+        run(model, 2 * CHUNK, out=out, seed=1, resume=True)
+    with pytest.raises(ValueError, match="robot"):
+        run(moment_rod(max_moment=0.1), CHUNK, out=out, seed=1, resume=True)
+
+
+# --- failures -------------------------------------------------------------------------------------
+
+
+def rod_toml(tmp_path) -> Path:
+    path = tmp_path / "rod.toml"
+    path.write_text(textwrap.dedent(f"""\
+        type = "rod"
+        [rod]
+        length = {LENGTH}
+        outer_diameter = {DIAMETER}
+        youngs_modulus = {YOUNGS}
+        poisson_ratio = 0.3
+        """))
+    return path
+
+
+def test_failures_are_flagged_not_dropped(tmp_path):
+    """An impossible load (NaN): every sample fails and every one is kept, in order,
+    with `converged = False`, NaN tip pose and its residual, in memory and on disk."""
+    rod = load_robot(rod_toml(tmp_path))
+    out = tmp_path / "ws"
+    bad = ctr_jax.Load(tip_force=(float("nan"), 0.0, 0.0))
+    result = workspace.sample(rod, CHUNK + 3, load=bad, chunk_size=CHUNK, out=out)
+    assert result.num_samples == CHUNK + 3, "failed samples are kept"
+    np.testing.assert_array_equal(result.index, np.arange(CHUNK + 3))
+    assert not result.converged.any(), "failures are flagged"
+    assert np.isnan(result.tip_position).all(), "a failed sample reports no tip position"
+    assert not np.any(result.residual_norm <= 1e-10), "a failure reports its residual"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failed"] == CHUNK + 3 and summary["failure_rate"] == 1.0
+    assert summary["reach"] is None
+    assert (out / "workspace.png").exists(), "the plot is written even without a tip"
+    on_disk = workspace.load_workspace(out)
+    assert on_disk.num_samples == CHUNK + 3 and not on_disk.converged.any()
+
+    # The same compiled solver without the impossible load: the rod at rest.
+    fine = workspace.sample(rod, CHUNK, chunk_size=CHUNK)
+    assert fine.converged.all()
+    np.testing.assert_allclose(fine.tip_position, np.tile([0.0, 0.0, LENGTH], (CHUNK, 1)),
+                               atol=1e-12, err_msg="a rod without load is straight")
+
+
+# --- sharding ---------------------------------------------------------------------------------------
+
+_SHARDED_SCRIPT = """
+import sys
+sys.path.insert(0, {tests!r})
+import jax
+jax.config.update("jax_enable_x64", True)
+assert len(jax.devices()) == 2, jax.devices()
+import numpy as np
+import test_workspace as t
+r = t.run(t.moment_rod(ordered=True), {n}, devices=None, scheme="sobol", chunk_size=7)
+np.savez({path!r}, **{{k: getattr(r, k) for k in ("index", "actuation", "tip_position",
+         "tip_rotation", "converged", "residual_norm", "iterations")}})
+"""
+
+
+def test_sharded_equals_unsharded(tmp_path):
+    n = 3 * CHUNK
+    unsharded = run(moment_rod(ordered=True), n, scheme="sobol")
+    if len(jax.devices()) >= 2:
+        sharded = run(moment_rod(ordered=True), n, scheme="sobol", devices=2)
+        assert_same(sharded, unsharded, "sharded over two devices")
+        return
+    path = tmp_path / "sharded.npz"
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
+                        " --xla_force_host_platform_device_count=2").strip()
+    env["JAX_PLATFORMS"] = "cpu"
+    script = _SHARDED_SCRIPT.format(tests=str(Path(__file__).parent), n=n, path=str(path))
+    proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    with np.load(path) as f:
+        # Chunks of 7 padded to 8 for two devices: another chunking, the same samples.
+        for field in ("index", "actuation", "converged"):
+            np.testing.assert_array_equal(f[field], getattr(unsharded, field),
+                                          err_msg=f"sharded: {field}")
+        for field in ("tip_position", "tip_rotation"):
+            np.testing.assert_allclose(f[field], getattr(unsharded, field), rtol=1e-12,
+                                       atol=1e-15, err_msg=f"sharded: {field}")
+
+
+# --- progress ----------------------------------------------------------------------------------------
+
+
+def test_progress_bar():
+    stream = io.StringIO()
+    bar = workspace.Progress(100, enabled=True, stream=stream)
+    bar.update(40)
+    bar.update(60)
+    bar.close()
+    text = stream.getvalue()
+    assert "100/100" in text and "samples/s" in text and "ETA" in text
+    quiet = io.StringIO()  # not a terminal: nothing drawn by default
+    bar = workspace.Progress(100, stream=quiet)
+    bar.update(100)
+    bar.close()
+    assert quiet.getvalue() == ""
+
+
+def test_sample_is_quiet_when_asked(capsys):
+    run(moment_rod(), CHUNK, progress=True, quiet=True)
+    assert capsys.readouterr().err == ""
+    run(moment_rod(), CHUNK, progress=True)
+    assert "samples/s" in capsys.readouterr().err
+
+
+# --- bad arguments --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(samples=0), "samples must be a positive integer, got 0"),
+        (dict(samples=-5), "got -5"),
+        (dict(samples=2.5), "got 2.5"),
+        (dict(bounds=([-0.3, -0.1], [0.1, 0.1])), r"actuator 0: \[-0.3, 0.1\] lies outside"),
+        (dict(bounds=([-0.1, -0.1], [0.1, 0.25])), r"actuator 1: .* \[-0.2, 0.2\]"),
+        (dict(bounds=([0.1, -0.1], [-0.1, 0.1])), "lower bound 0.1 is above"),
+        (dict(bounds=([0.1], [0.2])), "must have 2 entries"),
+        (dict(scheme="latin"), "scheme must be one of .*'latin'"),
+        (dict(chunk_size=0), "chunk_size must be a positive integer, got 0"),
+        (dict(seed=-1), "seed must be a non-negative integer, got -1"),
+        (dict(devices=99), "devices = 99"),
+    ],
+)
+def test_bad_arguments(kwargs, message):
+    kwargs = dict(kwargs)
+    samples = kwargs.pop("samples", CHUNK)
+    with pytest.raises(ValueError, match=message):
+        run(moment_rod(), samples, **kwargs)
+
+
+def test_bounds_without_admissible_points():
+    model = moment_rod(ordered=True)  # M_x <= M_y: this box has no admissible point
+    with pytest.raises(ValueError, match="admissible"):
+        workspace.draw_actuations(model, 10, bounds=([0.1, -0.2], [0.2, 0.0]))
+
+
+def test_unwritable_output_folder(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    with pytest.raises(ValueError, match="a-file/ws.*cannot create the output folder"):
+        run(moment_rod(), CHUNK, out=blocker / "ws")
+
+
+# --- command line ----------------------------------------------------------------------------------------
+
+
+def parse(argv):
+    parser = argparse.ArgumentParser(prog="ctr-jax")
+    workspace.add_workspace_parser(parser.add_subparsers(dest="command"))
+    return parser.parse_args(argv)
+
+
+def test_command_line(tmp_path, capsys):
+    robot = rod_toml(tmp_path)
+    out = tmp_path / "cli"
+    args = parse(["workspace", str(robot), "--samples", str(CHUNK), "--out", str(out),
+                  "--chunk-size", str(CHUNK), "--tip-force", "0", "0", "0", "--quiet"])
+    assert workspace.cmd_workspace(args) == 0
+    printed = capsys.readouterr()
+    assert "converged: 8" in printed.out and "samples/s" in printed.out
+    assert printed.err == "", "--quiet draws no progress bar"
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["settings"]["robot"]["file"] == str(robot)
+    args = parse(["workspace", str(robot), "--samples", str(CHUNK), "--out", str(out),
+                  "--chunk-size", str(CHUNK), "--resume", "--quiet"])
+    assert workspace.cmd_workspace(args) == 0, "resuming a finished run"
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--samples", "0"], "--samples 0: must be a positive integer"),
+        (["--samples", "-3"], "--samples -3"),
+        (["--samples", "8", "--chunk-size", "0"], "--chunk-size 0"),
+        (["--samples", "8", "--bounds", "0", "1"], "--bounds given 1 times; the robot has 0"),
+    ],
+)
+def test_command_line_bad_arguments(tmp_path, extra, message):
+    from ctr_jax.cli import CliError
+
+    args = parse(["workspace", str(rod_toml(tmp_path)), "--out", str(tmp_path / "o"),
+                  *extra])
+    with pytest.raises(CliError, match=message):
+        workspace.cmd_workspace(args)
+
+
+def test_command_line_unwritable_folder(tmp_path):
+    from ctr_jax.cli import CliError
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    args = parse(["workspace", str(rod_toml(tmp_path)), "--samples", "8", "--out",
+                  str(blocker / "out"), "--quiet"])
+    with pytest.raises(CliError, match="cannot create the output folder"):
+        workspace.cmd_workspace(args)
+
+
+def test_grid_counts():
+    assert workspace.draw_actuations(moment_rod(), 50, scheme="grid").shape == (49, 2)
+    assert math.isclose(
+        workspace.draw_actuations(moment_rod(), 9, scheme="grid")[4, 0], 0.0, abs_tol=1e-15
+    ), "a 3×3 grid has the centre"
