@@ -2,7 +2,7 @@
 
 import importlib.metadata
 
-from . import _lie as lie
+from . import _lie as lie, io as io
 from ._core.integrate import (
     AbstractIntegrator as AbstractIntegrator,
     Adaptive as Adaptive,
@@ -14,7 +14,10 @@ from ._core.problem import AbstractRobotModel as AbstractRobotModel, Segment as 
 from ._core.shooting import Newton as Newton
 from ._core.solve import Solution as Solution, solve as solve
 from ._load import Load as Load
+from ._schema import RobotFileError as RobotFileError
+from .io import load_robot as load_robot
 from .models.rod import Rod as Rod
+from .plot import plot_solution as plot_solution
 
 try:
     __version__ = importlib.metadata.version("ctr_jax")
@@ -33,6 +36,10 @@ __all__ = [
     "Segment",
     "Solution",
     "integrate",
+    "io",
+    "load_robot",
+    "plot_solution",
+    "RobotFileError",
     "lie",
     "solve",
 ]

@@ -140,19 +140,28 @@ def _bcast(h, a):
     return h.reshape((-1,) + (1,) * (a.ndim - 1))
 
 
-def _difference(fn, x, step, scheme):
-    """Difference quotients of `fn` (a pytree of arrays) along each entry of `x`, the
-    new axis last, and `fn(x)`."""
+def _perturbed(fn, x, step, scheme):
+    """`fn` at every perturbed `x` (one batch: $x + h_i e_i$, and for central
+    differences also $x - h_i e_i$)."""
     h = _steps(x, step)
     E = jnp.diag(h)
-    base = fn(x)
-    plus = jax.vmap(fn)(x + E)
-    if scheme == "forward":
-        quot = jax.tree.map(lambda a, b: (a - b[None]) / _bcast(h, a), plus, base)
-    else:
-        minus = jax.vmap(fn)(x - E)
-        quot = jax.tree.map(lambda a, b: (a - b) / (2.0 * _bcast(h, a)), plus, minus)
-    return base, jax.tree.map(lambda a: jnp.moveaxis(a, 0, -1), quot)
+    X = x + E if scheme == "forward" else jnp.concatenate([x + E, x - E])
+    return h, jax.vmap(fn)(X)
+
+
+def _quotients(base, values, h, scheme):
+    """Difference quotients from `_perturbed`'s batch (and the unperturbed `base` for
+    forward differences); the derivative axis goes last."""
+    n = h.shape[0]
+
+    def one(b, v):
+        if scheme == "forward":
+            d = (v - b[None]) / _bcast(h, v)
+        else:
+            d = (v[:n] - v[n:]) / (2.0 * _bcast(h, v[:n]))
+        return jnp.moveaxis(d, 0, -1)
+
+    return jax.tree.map(one, base, values)
 
 
 def _ivp_fd(model, q, load, unknowns, integrator, along, step, scheme):
@@ -165,9 +174,11 @@ def _ivp_fd(model, q, load, unknowns, integrator, along, step, scheme):
         y_end, _, ys = integrate(model, integrator, x[n_t:], qq, ld, dense=along)
         return y_end, model.residual(y_end, qq, ld), (ys if along else y_end)
 
-    (y_end, _, ys), (V, B, Vn) = _difference(
-        ivp, jnp.concatenate([theta, unknowns]), step, scheme
-    )
+    x = jnp.concatenate([theta, unknowns])
+    base = ivp(x)
+    h, values = _perturbed(ivp, x, step, scheme)
+    y_end, _, ys = base
+    V, B, Vn = _quotients(base, values, h, scheme)
     V_tip = eliminate_unknowns(V, B, n_t)
     return y_end, V_tip, (ys if along else None), (
         eliminate_unknowns(Vn, B, n_t) if along else None
@@ -185,17 +196,11 @@ def _bvp_fd(model, q, load, unknowns, integrator, newton, along, step, scheme):
         y_end, _, ys = integrate(model, integrator, u, qq, ld, dense=along)
         return (ys if along else y_end), stats.converged
 
-    h = _steps(theta, step)
-    E = jnp.diag(h)
-    base, _ = bvp(theta)
-    plus, ok = jax.vmap(bvp)(theta + E)
-    if scheme == "forward":
-        V = (plus - base[None]) / _bcast(h, plus)
-    else:
-        minus, ok_minus = jax.vmap(bvp)(theta - E)
-        V = (plus - minus) / (2.0 * _bcast(h, plus))
-        ok = ok & ok_minus
-    V = jnp.moveaxis(V, 0, -1)
+    # The base solution is the converged one; only the perturbed BVPs are solved.
+    y_end, _, ys = integrate(model, integrator, unknowns, q, load, dense=along)
+    base = ys if along else y_end
+    h, (values, ok) = _perturbed(bvp, theta, step, scheme)
+    V = _quotients(base, values, h, scheme)
     y_end = base[-1] if along else base
     return (
         y_end,

@@ -220,7 +220,7 @@ def shoot(
     st = jax.lax.while_loop(cond, body, state)
     x = st.x
     # Report the residual of the real problem at the returned iterate.
-    nrm = jnp.where(st.converged, st.nrm, _norm(fn_real(x)))
+    nrm = jax.lax.cond(st.converged, lambda: st.nrm, lambda: _norm(fn_real(x)))
     return x, ShootingStats(
         converged=st.converged & (nrm <= tol), residual_norm=nrm, iterations=st.total_iters
     )
