@@ -1,0 +1,144 @@
+"""Calibration: recovery of known parameters, gradients, reporting, CSV files."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from helpers import central_difference
+
+import ctr_jax as cj
+from ctr_jax import calibration as cal
+
+NOMINAL = cj.Rod.from_material(0.25, 1e-3, 60e9, poisson_ratio=0.3,
+                               sections=[(0.1, (0.0, 0.0, 0.0)), (0.15, (4.0, 0.0, 0.0))])
+TRUE_STIFFNESS = NOMINAL.bending_torsion_stiffness * jnp.array([1.15, 1.15, 0.85])
+TRUE_BASE = jnp.array([1.5e-3, -1.0e-3, 0.4e-3])
+TRUE = eqx.tree_at(lambda m: (m.bending_torsion_stiffness, m.base_position), NOMINAL,
+                   (TRUE_STIFFNESS, TRUE_BASE))
+FORCES = np.array([[0.04, 0.0, 0.0], [0.0, -0.05, 0.01], [-0.03, 0.03, 0.0],
+                   [0.0, 0.0, 0.0]])
+ARCS = np.tile([0.0, 0.1, 0.25], (4, 1))
+FREE = [
+    cal.FreeParameter("stiffness", lambda m: m.bending_torsion_stiffness),
+    cal.FreeParameter("base_position", lambda m: m.base_position, cal.Offset(1e-3)),
+]
+
+
+@pytest.fixture(scope="module")
+def data():
+    return cal.synthetic_experiments(TRUE, np.zeros((4, 0)), FORCES, ARCS)
+
+
+def test_noise_free_data_recovers_the_true_parameters(data):
+    free = FREE + [cal.FreeParameter("shear", lambda m: m.shear_extension_stiffness)]
+    res = cal.fit_least_squares(NOMINAL, data, free)
+    assert np.allclose(res.values["stiffness"], TRUE_STIFFNESS, rtol=1e-7), "EI, GJ"
+    assert np.allclose(res.values["base_position"], TRUE_BASE, atol=1e-10), "base"
+    assert res.errors_before.mean() > 1e-3 and res.errors_after.max() < 1e-9
+    # A Kirchhoff rod's shape does not depend on GA, EA: reported, left unchanged.
+    assert res.insensitive == ("shear",)
+    assert np.array_equal(res.values["shear"], np.asarray(NOMINAL.shear_extension_stiffness))
+    assert res.converged_after.all()
+
+
+def test_loss_gradient_matches_finite_differences(data):
+    objective, nominals = cal.make_loss(NOMINAL, FREE, data, loss="euclidean")
+    guesses = jnp.zeros((data.count, NOMINAL.num_unknowns))
+
+    def f(x):
+        return objective([x[:3], x[3:]], guesses)[0]
+
+    x = jnp.array([0.05, -0.02, 0.1, 0.3, -0.2, 0.1])
+    grad = jax.grad(f)(x)
+    fd = central_difference(lambda v: jnp.atleast_1d(f(v)), x)[0]
+    assert np.allclose(grad, fd, rtol=1e-5, atol=1e-9), "implicit gradient vs FD"
+
+
+def test_optax_adam_lowers_the_loss_and_keeps_insensitive_parameters():
+    true = eqx.tree_at(lambda m: m.bending_torsion_stiffness, NOMINAL, TRUE_STIFFNESS)
+    data = cal.synthetic_experiments(true, np.zeros((4, 0)), FORCES, ARCS)
+    free = FREE[:1] + [cal.FreeParameter("shear", lambda m: m.shear_extension_stiffness)]
+    res = cal.fit(NOMINAL, data, free, optimizer=optax.adam(0.03), steps=25)
+    assert res.loss_history[-1] < 0.2 * res.loss_history[0], res.loss_history
+    assert res.insensitive == ("shear",)
+    assert np.array_equal(res.values["shear"], np.asarray(NOMINAL.shear_extension_stiffness))
+
+
+def test_a_failed_experiment_is_reported_not_averaged_in():
+    forces = np.concatenate([FORCES[:2], [[60.0, 0.0, 0.0]]])
+    data = cal.Experiments(
+        actuation=jnp.zeros((3, 0)), tip_force=jnp.asarray(forces), tip_moment=jnp.zeros((3, 3)),
+        arc_length=jnp.asarray(ARCS[:3]), points=jnp.zeros((3, 3, 3)),
+        mask=jnp.ones((3, 3), bool), ids=("a", "b", "hard"))
+    newton = cj.Newton(max_steps=8, continuation=False)
+    objective, _ = cal.make_loss(NOMINAL, FREE, data, newton=newton)
+    value, aux = objective([jnp.zeros(3), jnp.zeros(3)], jnp.zeros((3, 6)))
+    assert list(np.asarray(aux["converged"])) == [True, True, False]
+    assert np.isnan(aux["errors"][2]) and np.isfinite(value)
+    res = cal.fit(NOMINAL, data, FREE, steps=1, newton=newton)
+    assert not res.converged_before[2] and res.failed_steps >= 1
+
+
+def test_csv_round_trip(tmp_path, data):
+    path = tmp_path / "exp.csv"
+    cal.save_experiments(data, path)
+    back = cal.load_experiments(path)
+    assert back.ids == data.ids
+    for name in ["actuation", "tip_force", "tip_moment", "arc_length", "points", "mask"]:
+        assert np.array_equal(getattr(back, name), getattr(data, name)), name
+
+
+def test_csv_with_actuation_columns_and_ragged_experiments(tmp_path):
+    path = tmp_path / "exp.csv"
+    path.write_text("experiment,q0,q1,fx,fy,fz,mx,my,mz,s,x,y,z\n"
+                    "e1,0.1,-0.2,0,0,0,0,0,0,0.0,0,0,0\n"
+                    "e1,0.1,-0.2,0,0,0,0,0,0,0.1,0,0,0.1\n"
+                    "e2,0.3,-0.1,1,0,0,0,0,0,0.1,0.01,0,0.1\n")
+    data = cal.load_experiments(path)
+    assert data.actuation.shape == (2, 2) and data.points.shape == (2, 2, 3)
+    assert list(np.asarray(data.mask[1])) == [True, False]
+
+
+@pytest.mark.parametrize("text,message", [
+    ("", "empty file"),
+    ("experiment,fx,fy\n", "header must be"),
+    ("experiment,fx,fy,fz,mx,my,mz,s,x,y,z\ne,0,0,0,0,0,0,0.1,0,0\n", "10 columns, expected 11"),
+    ("experiment,fx,fy,fz,mx,my,mz,s,x,y,z\ne,0,0,zero,0,0,0,0.1,0,0,0\n",
+     "fz = 'zero': not a number"),
+    ("experiment,fx,fy,fz,mx,my,mz,s,x,y,z\ne,0,0,0,0,0,0,nan,0,0,0\n", "s = 'nan': not finite"),
+    ("experiment,fx,fy,fz,mx,my,mz,s,x,y,z\ne,0,0,0,0,0,0,-0.1,0,0,0\n", "must be non-negative"),
+    ("experiment,fx,fy,fz,mx,my,mz,s,x,y,z\ne,0,0,0,0,0,0,0.1,0,0,0\ne,1,0,0,0,0,0,0.2,0,0,0\n",
+     "changes its actuation or load"),
+])
+def test_malformed_csv_names_line_and_column(tmp_path, text, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        cal.load_experiments(path)
+
+
+def test_transforms_round_trip_their_nominal_values():
+    nominal = jnp.array([0.3, 0.7])
+    b = cal.Bounded(0.0, 1.0)
+    assert np.allclose(b.value(b.initial(nominal), nominal), nominal)
+    assert float(b.value(jnp.array(50.0), nominal[0])) <= 1.0
+    with pytest.raises(ValueError, match="outside the bounds"):
+        b.initial(jnp.array([1.5]))
+    R = cj.lie.euler_xyz(jnp.array([0.2, 0.1, -0.3]))
+    r = cal.RotationOffset()
+    assert np.allclose(r.value(r.initial(R), R), R)
+
+
+def test_backbone_interpolation_is_fourth_order():
+    load = cj.Load(tip_force=[0.05, -0.03, 0.0])
+    fine = cj.solve(TRUE, load=load, integrator=cj.FixedStep(steps_per_segment=256))
+    s = jnp.array([0.03, 0.1, 0.137, 0.2, 0.25])
+    ref = cal.backbone_at(TRUE, fine, jnp.zeros(0), load, s)
+    errors = []
+    for n in [4, 8]:
+        sol = cj.solve(TRUE, load=load, integrator=cj.FixedStep(steps_per_segment=n))
+        errors.append(float(jnp.abs(cal.backbone_at(TRUE, sol, jnp.zeros(0), load, s)
+                                     - ref).max()))
+    assert errors[1] < errors[0] / 10, f"halving the step: {errors}"
