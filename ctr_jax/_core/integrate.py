@@ -173,6 +173,10 @@ def integrate(
     num_segments = model.num_segments(load)
     y = model.initial_state(unknowns, q, load)
     num_nodes = integrator.nodes_per_segment() if dense else None
+    if model.scan_segments:
+        return _integrate_scanned(
+            model, integrator, y, q, load, s_break, num_segments, num_nodes
+        )
     s_nodes, y_nodes = [], []
     for k in range(num_segments):
         s0, s1 = s_break[k], s_break[k + 1]
@@ -191,3 +195,36 @@ def integrate(
     if not dense:
         return y, None, None
     return y, jnp.concatenate(s_nodes), jnp.concatenate(y_nodes, axis=0)
+
+
+def _integrate_scanned(model, integrator, y, q, load, s_break, num_segments, num_nodes):
+    """All segments in one `lax.scan` (one copy of the step in the compiled program:
+    compile time no longer grows with the number of segments). The segment index
+    handed to the model is traced."""
+
+    def body(y, k):
+        s0, s1 = s_break[k], s_break[k + 1]
+        h = s1 - s0
+        segment = Segment(k, s0, s1)
+
+        def vf(tau, yy):
+            return h * model.vector_field(s0 + tau * h, yy, q, load, segment)
+
+        y_end, nodes = integrator.integrate_segment(vf, y, num_nodes)
+        if num_segments > 1:
+            jumped = model.jump(jnp.minimum(k + 1, num_segments - 1), s1, y_end, q, load)
+            y_next = jnp.where(k + 1 < num_segments, jumped, y_end)
+        else:
+            y_next = y_end
+        if num_nodes is None:
+            return y_next, None
+        return y_next, (s0 + jnp.linspace(0.0, 1.0, num_nodes) * h, nodes, y_end)
+
+    y_last, out = jax.lax.scan(body, y, jnp.arange(num_segments))
+    if num_nodes is None:
+        return y_last, None, None
+    s_nodes, y_nodes, y_ends = out
+    # The state at the distal end is before any jump (there is none after the last
+    # segment), which `y_last` already is.
+    del y_ends
+    return y_last, s_nodes.reshape(-1), y_nodes.reshape(-1, y_nodes.shape[-1])

@@ -9,7 +9,7 @@ array) and tells the core how to read it back with `pose`.
 """
 
 import abc
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -46,6 +46,11 @@ class AbstractRobotModel(eqx.Module):
     Physical parameters are array fields (differentiable, batchable); counts and
     choices are static fields.
     """
+
+    scan_segments: ClassVar[bool] = False
+    """Integrate all segments in one `lax.scan` (much faster to compile). A model that
+    sets it receives a traced `Segment.index` and a traced `k` in `jump`, so it must
+    not branch on them in Python."""
 
     # --- structure -------------------------------------------------------------------
 

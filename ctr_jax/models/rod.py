@@ -10,7 +10,7 @@ v^*$; the Kirchhoff rod (eq. 2.16) has $v = v^* = e_3$. The base is clamped at t
 base pose; the distal conditions are $n(\\ell) = F_\\ell$, $m(\\ell) = L_\\ell$.
 """
 
-from typing import Literal
+from typing import ClassVar, Literal
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -53,6 +53,8 @@ class Rod(AbstractRobotModel):
     base_position: Float[Array, "3"]
     base_rotation: Float[Array, "3 3"]
     shear_extension: bool = eqx.field(static=True, default=False)
+
+    scan_segments: ClassVar[bool] = True
 
     @classmethod
     def from_material(
