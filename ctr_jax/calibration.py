@@ -613,3 +613,72 @@ def fit_least_squares(
         solves=solves,
         wall_time=time.perf_counter() - start,
     )
+
+
+def fit_nelder_mead(
+    model: AbstractRobotModel,
+    data: Experiments,
+    free: Sequence[FreeParameter],
+    *,
+    loss: str = "euclidean",
+    target: float | None = None,
+    max_evaluations: int = 4000,
+    integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
+    newton: Newton = DEFAULT_NEWTON,
+) -> dict:
+    """The derivative-free route of the dissertation (Nelder–Mead, as MATLAB's
+    `fminsearch`), from the same start and on the same loss as [`fit`][], for
+    comparison. Needs SciPy (`pip install scipy`; it comes with the `test` extra).
+
+    Stops at `target` (a loss value, e.g. the one the gradient fit reached) or after
+    `max_evaluations`. **Returns:** a dict with `values`, `loss`, `evaluations`,
+    `solves`, `wall_time`, `reached_target`, `history`.
+    """
+    try:
+        from scipy.optimize import minimize
+    except ModuleNotFoundError:  # pragma: no cover - depends on the environment
+        raise ModuleNotFoundError("fit_nelder_mead needs SciPy: pip install scipy") from None
+    from jax.flatten_util import ravel_pytree
+
+    objective, nominals = make_loss(model, free, data, loss=loss, integrator=integrator,
+                                    newton=newton)
+    z0, unravel = ravel_pytree([p.transform.initial(n) for p, n in zip(free, nominals)])
+    state = {"guesses": jax.vmap(model.initial_guess)(data.actuation, data.loads())}
+    evaluate = jax.jit(lambda zf, g: objective(unravel(zf), g))
+    history: list[float] = []
+
+    class _Reached(Exception):
+        pass
+
+    def f(zf):
+        value, aux = evaluate(jnp.asarray(zf), state["guesses"])
+        ok = aux["converged"]
+        state["guesses"] = jnp.where(ok[:, None], aux["unknowns"], state["guesses"])
+        value = float(value) if bool(jnp.all(ok)) else float("inf")
+        history.append(value)
+        if target is not None and value <= target:
+            state["best"] = np.asarray(zf)
+            raise _Reached
+        return value
+
+    start = time.perf_counter()
+    reached = False
+    try:
+        res = minimize(f, np.asarray(z0), method="Nelder-Mead",
+                       options={"maxfev": max_evaluations, "xatol": 1e-10, "fatol": 1e-14,
+                                "adaptive": True})
+        best = res.x
+    except _Reached:
+        best, reached = state["best"], True
+    wall = time.perf_counter() - start
+    fitted = _apply(model, free, unravel(jnp.asarray(best)), nominals)
+    return {
+        "values": {p.name: np.asarray(p.where(fitted)) for p in free},
+        "model": fitted,
+        "loss": min(history),
+        "evaluations": len(history),
+        "solves": len(history) * data.count,
+        "wall_time": wall,
+        "reached_target": reached,
+        "history": np.asarray(history),
+    }
