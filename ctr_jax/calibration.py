@@ -328,7 +328,8 @@ class CalibrationResult(eqx.Module):
     fitted parameters; `converged_before`, `converged_after` (E,); `failed_steps`:
     how many steps had some experiment's solve fail; `insensitive`: names of free
     parameters the data does not depend on (their gradient was zero; left unchanged);
-    `solves`: BVP solves done; `wall_time` (s).
+    `solves`: BVP solves done; `wall_time` (s); `variables`: the optimisation variables
+    at the end (one array per free parameter, as [`make_loss`][] takes them).
     """
 
     model: AbstractRobotModel
@@ -343,6 +344,7 @@ class CalibrationResult(eqx.Module):
     insensitive: tuple
     solves: int
     wall_time: float
+    variables: list
 
 
 def _apply(model, free, z, nominals):
@@ -474,6 +476,7 @@ def fit(
         insensitive=insensitive,
         solves=(len(history) + 1) * data.count,
         wall_time=wall,
+        variables=list(z),
     )
 
 
@@ -612,6 +615,7 @@ def fit_least_squares(
         insensitive=insensitive,
         solves=solves,
         wall_time=time.perf_counter() - start,
+        variables=list(unravel(zf)),
     )
 
 

@@ -45,7 +45,7 @@ from .integrate import AbstractIntegrator
 from .problem import AbstractRobotModel, Segment
 from .shooting import Newton, ShootingStats
 
-# --- the parameter vector θ = [q; tip wrench; point wrenches] ------------------------------
+# --- the parameter vector θ = [q; tip wrench; point wrenches] -------------------------
 
 
 def num_parameters(model: AbstractRobotModel, load: Load) -> int:
@@ -77,7 +77,7 @@ def unpack_parameters(
     return q, new
 
 
-# --- derivative propagation ------------------------------------------------------------------
+# --- derivative propagation -----------------------------------------------------------
 
 
 class Propagated(eqx.Module):
@@ -174,17 +174,20 @@ def propagate(
     n = y.shape[0]
     num_segments = model.num_segments(load)
     num_nodes = integrator.nodes_per_segment() if dense else None
-    s_nodes, y_nodes, V_nodes = [], [], []
-    for k in range(num_segments):
+
+    def segment_step(y, V, k, jump_index):
+        """Integrate $(y, V_\\tau)$ over segment `k` (a Python int, or traced when the
+        model scans its segments) and apply the linearised jump `jump_index` after it
+        (`None`: none)."""
         s0, s1 = s_break[k], s_break[k + 1]
         ds0, ds1 = ds_break[k], ds_break[k + 1]
 
-        def field(tau, yy, th, a, b, k=k):
+        def field(tau, yy, th, a, b):
             qq, ld = split(th)
             h = b - a
             return h * model.vector_field(a + tau * h, yy, qq, ld, Segment(k, a, b))
 
-        def augmented(tau, z, s0=s0, s1=s1, ds0=ds0, ds1=ds1, field=field):
+        def augmented(tau, z):
             yy, VV = z[:n], z[n:].reshape(n, n_x)
             dy, dV = _linearised_columns(
                 lambda y_, th_, a_, b_: field(tau, y_, th_, a_, b_),
@@ -196,17 +199,42 @@ def propagate(
         z0 = jnp.concatenate([y, V.reshape(-1)])
         z, nodes = integrator.integrate_segment(augmented, z0, num_nodes)
         y, V = z[:n], z[n:].reshape(n, n_x)
+        out = None
         if dense:
-            s_nodes.append(s0 + jnp.linspace(0.0, 1.0, num_nodes, dtype=dtype) * (s1 - s0))
-            y_nodes.append(nodes[:, :n])
-            V_nodes.append(nodes[:, n:].reshape(num_nodes, n, n_x))
-        if k + 1 < num_segments:
+            s_seg = s0 + jnp.linspace(0.0, 1.0, num_nodes, dtype=dtype) * (s1 - s0)
+            out = (s_seg, nodes[:, :n], nodes[:, n:].reshape(num_nodes, n, n_x))
+        if jump_index is not None:
 
-            def jump(yy, th, sk, k=k):
+            def jump(yy, th, sk):
                 qq, ld = split(th)
-                return model.jump(k + 1, sk, yy, qq, ld)
+                return model.jump(jump_index, sk, yy, qq, ld)
 
             y, V = _linearised_columns(jump, (y, theta, s1), (V, T_theta, ds1))
+        return y, V, out
+
+    if getattr(model, "scan_segments", False) and num_segments > 1:
+        # Few copies of the step in the compiled program, as in the core's
+        # `integrate`: the segments before the last in one scan (each followed by its
+        # jump, with a traced index), the last one (no jump) after it.
+        def body(carry, k):
+            y1, V1, out = segment_step(*carry, k, k + 1)
+            return (y1, V1), out
+
+        (y, V), outs = jax.lax.scan(body, (y, V), jnp.arange(num_segments - 1))
+        y, V, out_last = segment_step(y, V, num_segments - 1, None)
+        if dense:
+            s_nodes = [outs[0].reshape(-1), out_last[0]]
+            y_nodes = [outs[1].reshape(-1, n), out_last[1]]
+            V_nodes = [outs[2].reshape(-1, n, n_x), out_last[2]]
+    else:
+        s_nodes, y_nodes, V_nodes = [], [], []
+        for k in range(num_segments):
+            last = k + 1 == num_segments
+            y, V, out = segment_step(y, V, k, None if last else k + 1)
+            if dense:
+                s_nodes.append(out[0])
+                y_nodes.append(out[1])
+                V_nodes.append(out[2])
 
     def distal(yy, th):
         qq, ld = split(th)
@@ -238,7 +266,7 @@ def eliminate_unknowns(
     return V[..., :n_t] - V[..., n_t:] @ K
 
 
-# --- from state derivatives to twists ------------------------------------------------------
+# --- from state derivatives to twists -------------------------------------------------
 
 
 def spatial_twists(
@@ -308,7 +336,7 @@ def fixed_arc_length(
     return V_nodes - dy_ds[:, :, None] * ds_nodes[:, None, :]
 
 
-# --- shooting with B_u from derivative propagation ---------------------------------------
+# --- shooting with B_u from derivative propagation ------------------------------------
 
 
 class _NewtonState(eqx.Module):
@@ -391,7 +419,9 @@ def shoot_propagated(
         )
 
     st = jax.lax.while_loop(lambda st: ~st.done, body, st)
-    return st.x, ShootingStats(converged=st.converged, residual_norm=st.nrm, iterations=st.it)
+    return st.x, ShootingStats(
+        converged=st.converged, residual_norm=st.nrm, iterations=st.it
+    )
 
 
 __all__ = [
