@@ -33,13 +33,12 @@ tube, which runs the whole length of the robot.
 """
 
 import abc
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal, NamedTuple
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from .._core.problem import AbstractRobotModel, Segment
 from .._load import Load
@@ -66,40 +65,75 @@ def _rot_z(c, s):
     )
 
 
-def _mat_hat_u(R, u):
-    """$R \\hat u$ written out (3×3 times a skew matrix), flattened row-major."""
-    ux, uy, uz = u
-    rows = []
-    for r in range(3):
-        a, b, c = R[r, 0], R[r, 1], R[r, 2]
-        rows += [b * uz - c * uy, c * ux - a * uz, a * uy - b * ux]
-    return jnp.stack(rows)
+def _r_hat_u(R, ux, uy, uz):
+    """$R \\hat u$ written out column by column ($\\hat u e_j = u \\times e_j$), flat
+    row-major; `uz=None` for $u_z = 0$."""
+    r1, r2, r3 = R[:, 0], R[:, 1], R[:, 2]
+    if uz is None:
+        c1, c2 = -uy * r3, ux * r3
+    else:
+        c1, c2 = uz * r2 - uy * r3, ux * r3 - uz * r1
+    c3 = uy * r1 - ux * r2
+    return jnp.stack([c1, c2, c3], axis=1).reshape(9)
 
 
-def _mat_t_vec(R, v):
+def _rt_v(R, v):
     """$R^T v$ written out."""
-    return jnp.stack([R[0, j] * v[0] + R[1, j] * v[1] + R[2, j] * v[2] for j in range(3)])
+    return R[0] * v[0] + R[1] * v[1] + R[2] * v[2]
+
+
+class _Section(NamedTuple):
+    """Per-tube data on one segment, each of shape (tubes,)."""
+
+    present: Array
+    curved: Array
+    EI: Array  # E_i I_i where present, else 0
+    ratio: Array  # E_i I_i / G_i J_i
+    GJ: Array
+    ux: Array  # u*_i components (0 where straight or absent); uy, uz None if zero
+    uy: Array | None
+    uz: Array | None
+
+
+def _opt(x, fn):
+    return None if x is None else fn(x)
 
 
 class AbstractConcentricTubeRobot(AbstractRobotModel):
     """What every concentric-tube model shares: tubes, base pose, actuation,
     breakpoints.
 
+    Tube parameters are stored stacked, one entry per tube (innermost first), so the
+    vector fields are vectorised over tubes; [`Tube`][] objects are views
+    (`robot.tubes`).
+
     **Fields:**
 
-    - `tubes`: tuple of [`Tube`][], innermost first.
-    - `base_position`, `base_rotation`: pose of the $s = 0$ frame (default identity).
+    - `outer_diameter`, `inner_diameter` (m), `youngs_modulus`, `shear_modulus` (Pa),
+      `straight_length`, `curved_length` (m): shape (tubes,).
+    - `precurvatures`: one [`AbstractPrecurvature`][] per tube.
+    - `base_position`, `base_rotation`: pose of the $s = 0$ frame.
     """
 
-    tubes: tuple[Tube, ...]
+    outer_diameter: Float[Array, " tubes"]
+    inner_diameter: Float[Array, " tubes"]
+    youngs_modulus: Float[Array, " tubes"]
+    shear_modulus: Float[Array, " tubes"]
+    straight_length: Float[Array, " tubes"]
+    curved_length: Float[Array, " tubes"]
+    precurvatures: tuple[AbstractPrecurvature, ...]
     base_position: Float[Array, "3"]
     base_rotation: Float[Array, "3 3"]
+
+    # All segments in one `lax.scan`: the vector fields read the segment's midpoint and
+    # `jump` indexes breakpoints with jnp, never the segment index in Python.
+    scan_segments: ClassVar[bool] = True
 
     # --- structure -------------------------------------------------------------------
 
     @property
     def num_tubes(self) -> int:
-        return len(self.tubes)
+        return len(self.precurvatures)
 
     @property
     def num_actuators(self) -> int:
@@ -111,6 +145,43 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
     def _num_point_loads(self, load: Load) -> int:
         return 0
 
+    @property
+    def tubes(self) -> tuple[Tube, ...]:
+        """The tubes, innermost first, as [`Tube`][] objects."""
+        return tuple(
+            Tube(
+                self.outer_diameter[i],
+                self.inner_diameter[i],
+                self.youngs_modulus[i],
+                self.shear_modulus[i],
+                self.straight_length[i],
+                self.curved_length[i],
+                self.precurvatures[i],
+            )
+            for i in range(self.num_tubes)
+        )
+
+    @property
+    def lengths(self) -> Float[Array, " tubes"]:
+        """$L_i = L_{s,i} + L_{c,i}$ (m)."""
+        return self.straight_length + self.curved_length
+
+    @property
+    def bending_stiffness(self) -> Float[Array, " tubes"]:
+        """$E_iI_i$ (N·m²), $I = \\pi (D^4 - d^4)/64$."""
+        D, d = self.outer_diameter, self.inner_diameter
+        return self.youngs_modulus * (jnp.pi / 64.0) * (D**4 - d**4)
+
+    @property
+    def torsional_stiffness(self) -> Float[Array, " tubes"]:
+        """$G_iJ_i$ (N·m²), $J = 2I$."""
+        D, d = self.outer_diameter, self.inner_diameter
+        return self.shear_modulus * (jnp.pi / 32.0) * (D**4 - d**4)
+
+    @property
+    def _planar(self) -> bool:
+        return all(isinstance(p, ConstantPrecurvature) for p in self.precurvatures)
+
     # --- actuation ---------------------------------------------------------------------
 
     def split_actuation(self, q):
@@ -119,14 +190,8 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         return q[:n], q[n:]
 
     def default_actuation(self):
-        """All α = 0; the outermost tube at β = 0 and each inner tube as far forward as
-        the constraints allow (β = 0 unless it is shorter than the tube around it)."""
-        lengths = [float(t.length) for t in self.tubes]
-        n = self.num_tubes
-        beta = [0.0] * n
-        for i in range(n - 2, -1, -1):
-            beta[i] = min(beta[i + 1], beta[i + 1] + lengths[i + 1] - lengths[i])
-        return _f(np.concatenate([np.zeros(n), beta]))
+        """All tubes at α = 0 and β = 0 (fully extended, bases at $s = 0$)."""
+        return jnp.zeros(2 * self.num_tubes, dtype=jnp.result_type(float))
 
     def check_actuation(self, q) -> None:
         """Raise `ValueError` naming the value for an inadmissible actuation:
@@ -141,8 +206,8 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
             )
         if not np.all(np.isfinite(q)):
             raise ValueError(f"actuation must be finite, got {q.tolist()}")
-        beta = q[n:]
-        lengths = [float(t.length) for t in self.tubes]
+        beta = [float(b) for b in q[n:]]
+        lengths = np.asarray(self.lengths).tolist()
         tol = 1e-12
         for i in range(n):
             if beta[i] > tol:
@@ -171,7 +236,8 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
 
     def actuation_from_options(self, *, alpha=None, beta=None, tension=None):
         """$q = [\\alpha; \\beta]$ from `alpha` (rad, one per tube, innermost first;
-        default 0) and `beta` (m, one per tube; default: see `default_actuation`)."""
+        default 0) and `beta` (m, one per tube; default: see `default_actuation`).
+        Raises `ValueError` naming the option or the inadmissible value."""
         if tension is not None:
             raise ValueError("--tension: a concentric-tube robot has no tendons")
         n = self.num_tubes
@@ -192,11 +258,48 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         self.check_actuation(q)
         return q
 
+    def actuation_bounds(self):
+        """α in $[-\\pi, \\pi]$, $\\beta_i$ in $[-L_i, 0]$ (a box around the admissible
+        set)."""
+        n = self.num_tubes
+        lo = jnp.concatenate([jnp.full(n, -jnp.pi), -self.lengths])
+        hi = jnp.concatenate([jnp.full(n, jnp.pi), jnp.zeros(n)])
+        return lo, hi
+
+    def actuation_from_unit(self, unit):
+        """The unit cube onto admissible actuations: α affinely onto $[-\\pi, \\pi]$;
+        $\\beta_n \\in [-L_n, 0]$, then each inner $\\beta_i$ between its bounds
+        $\\max(\\beta_{i+1} + L_{i+1} - L_i, -L_i) \\le \\beta_i \\le \\beta_{i+1}$
+        (with $\\beta_1 + L_1 > 0$)."""
+        n = self.num_tubes
+        L = self.lengths
+        alpha = -jnp.pi + 2.0 * jnp.pi * unit[:n]
+        betas = [None] * n
+        betas[n - 1] = -unit[2 * n - 1] * L[n - 1]
+        for i in range(n - 2, -1, -1):
+            hi = betas[i + 1]
+            lo = jnp.maximum(hi + L[i + 1] - L[i], -L[i] * (1.0 - 1e-6))
+            betas[i] = hi + unit[n + i] * (jnp.minimum(lo, hi) - hi)
+        if n == 1:
+            betas[0] = -unit[1] * L[0] * (1.0 - 1e-6)
+        return jnp.concatenate([alpha, jnp.stack(betas)])
+
+    def is_admissible(self, q):
+        """The constraints of `check_actuation`, traceable."""
+        n = self.num_tubes
+        beta = q[n:]
+        ends = beta + self.lengths
+        tol = 1e-12
+        ok = jnp.all(beta <= tol) & (ends[0] > 0.0)
+        if n > 1:
+            ok = ok & jnp.all(beta[:-1] <= beta[1:] + tol) & jnp.all(ends[:-1] >= ends[1:] - tol)
+        return ok
+
     def homotopy(self, q, load, fraction):
-        """Rotate the tubes from aligned (every $\\alpha_i = \\alpha_1$: all curvatures in
-        one plane, zero torsion, fraction 0) to the asked-for angles, with the load
-        scaled alike. Relative angles are taken in $(-\\pi, \\pi]$ (the same
-        configuration; the shortest rotation path)."""
+        """Rotate the tubes from aligned (every $\\alpha_i = \\alpha_1$: for planar
+        precurvature all in one plane with zero torsion; fraction 0) to the asked-for
+        angles, with the load scaled alike. Relative angles are taken in
+        $(-\\pi, \\pi]$ (the same configuration, the shortest rotation)."""
         n = self.num_tubes
         alpha, beta = q[:n], q[n:]
         rel = alpha - alpha[0]
@@ -207,18 +310,16 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
     # --- geometry ------------------------------------------------------------------------
 
     def tube_ends(self, q):
-        """Arc lengths $\\beta_i + L_i$ of the tube ends (may be < 0: fully retracted)."""
-        _, beta = self.split_actuation(q)
-        return jnp.stack([beta[i] + t.length for i, t in enumerate(self.tubes)])
+        """Arc lengths $\\beta_i + L_i$ of the tube ends (< 0: fully retracted)."""
+        return q[self.num_tubes :] + self.lengths
 
     def tube_transitions(self, q):
         """Arc lengths $\\beta_i + L_{s,i}$ where each tube's curved part begins."""
-        _, beta = self.split_actuation(q)
-        return jnp.stack([beta[i] + t.straight_length for i, t in enumerate(self.tubes)])
+        return q[self.num_tubes :] + self.straight_length
 
     def arc_length(self, q):
         """$\\ell = \\beta_1 + L_1$, the tip."""
-        return self.tube_ends(q)[0]
+        return q[self.num_tubes] + self.lengths[0]
 
     def _interior_candidates(self, q, load):
         ell = self.arc_length(q)
@@ -232,39 +333,51 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         interior = jnp.sort(self._interior_candidates(q, load))
         return jnp.concatenate([jnp.zeros((1,), ell.dtype), interior, ell[None]])
 
-    def _section(self, q, s, s_mid):
-        """Per tube: presence (0/1), $EI$, $GJ$ and $u^*(s)$ on the segment whose
-        midpoint is `s_mid`."""
+    def _section(self, q, s, s_mid) -> _Section:
+        """Which tubes are present and curved on the segment with midpoint `s_mid`,
+        their stiffnesses and $u^*(s)$."""
+        n = self.num_tubes
         ends, trans = self.tube_ends(q), self.tube_transitions(q)
-        out = []
-        for i, t in enumerate(self.tubes):
-            present = (s_mid < ends[i]) if i > 0 else jnp.asarray(True)
-            curved = s_mid > trans[i]
-            sigma = jnp.maximum(s - trans[i], 0.0)
-            ustar = jnp.where(curved, t.precurvature(sigma), 0.0)
-            ustar = jnp.where(present, ustar, 0.0)
-            out.append((present, curved, t.bending_stiffness, t.torsional_stiffness, ustar))
-        return out
+        present = (s_mid < ends).at[0].set(True)
+        curved = (s_mid > trans) & present
+        EI_all = self.bending_stiffness
+        GJ = self.torsional_stiffness
+        EI = jnp.where(present, EI_all, 0.0)
+        if self._planar:
+            kappa = jnp.stack([p.curvature for p in self.precurvatures])
+            return _Section(
+                present, curved, EI, EI_all / GJ, GJ, jnp.where(curved, kappa, 0.0), None, None
+            )
+        sigma = jnp.maximum(s - trans, 0.0)
+        u = jnp.stack([self.precurvatures[i](sigma[i]) for i in range(n)])
+        u = jnp.where(curved[:, None], u, 0.0)
+        return _Section(present, curved, EI, EI_all / GJ, GJ, u[:, 0], u[:, 1], u[:, 2])
+
+    def _precurvature_derivative(self, q, s, sec):
+        """$du^*_i/ds$ on the segment, shape (tubes, 3) (zero where straight)."""
+        if self._planar:
+            return jnp.zeros((self.num_tubes, 3), s.dtype)
+        sigma = jnp.maximum(s - self.tube_transitions(q), 0.0)
+        du = jnp.stack(
+            [self.precurvatures[i].derivative(sigma[i]) for i in range(self.num_tubes)]
+        )
+        return jnp.where(sec.curved[:, None], du, 0.0)
 
     def moment_scale(self):
         """$\\sum_i E_iI_i / L_1$ (N·m), the size of the moment residuals."""
-        return sum(t.bending_stiffness for t in self.tubes) / self.tubes[0].length
+        return jnp.sum(self.bending_stiffness) / self.lengths[0]
 
     # --- outputs -----------------------------------------------------------------------
 
-    def tube_mask(self, solution) -> Float[Array, "nodes tubes"]:
-        """True where tube $i$ is present at the solution's nodes (from the exposed-length
-        states, which grow with $s$ while the tube is present and then freeze)."""
+    def tube_mask(self, solution) -> Bool[Array, "nodes tubes"]:
+        """True where tube $i$ is present at the solution's nodes (from the
+        exposed-length states, which grow with $s$ while a tube is present and then
+        freeze)."""
         s = solution.s
         exposed = solution.states[:, self._exposed_slice()]
         cols = [jnp.ones_like(s, dtype=bool)]
         cols += [exposed[:, i] >= s - 1e-12 for i in range(self.num_tubes - 1)]
         return jnp.stack(cols, axis=1)
-
-    def tube_ends_of(self, solution) -> Float[Array, " tubes"]:
-        """Where each tube ends, clipped to $[0, \\ell]$, read from a solution."""
-        exposed = solution.states[-1, self._exposed_slice()]
-        return jnp.concatenate([solution.s[-1:], exposed])
 
     def plot_layers(self, solution):
         """The backbone of each tube, innermost first (cf. Figure 5.4); a tube's curve
@@ -285,28 +398,19 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
     def _angle_slice(self) -> slice: ...
 
     def _exposed_slice(self) -> slice:
-        stop = self._angle_slice().stop
-        return slice(stop, stop + self.num_tubes - 1)
+        return slice(self.num_states - (self.num_tubes - 1), self.num_states)
 
-    def _exposed_parts(self, sec):
+    def _exposed_rates(self, sec):
         """d/ds of the exposed lengths of tubes 2…n: 1 where present."""
-        if self.num_tubes == 1:
-            return []
-        return [jnp.stack([jnp.where(sec[i][0], 1.0, 0.0) for i in range(1, self.num_tubes)])]
+        return jnp.where(sec.present[1:], 1.0, 0.0)
 
     def describe(self) -> dict:
+        keys = ("outer_diameter", "inner_diameter", "straight_length", "curved_length",
+                "youngs_modulus", "shear_modulus")
         return {
             "type": type(self).__name__,
             "tubes": [
-                {
-                    "outer_diameter": float(t.outer_diameter),
-                    "inner_diameter": float(t.inner_diameter),
-                    "straight_length": float(t.straight_length),
-                    "curved_length": float(t.curved_length),
-                    "youngs_modulus": float(t.youngs_modulus),
-                    "shear_modulus": float(t.shear_modulus),
-                }
-                for t in self.tubes
+                {k: float(getattr(self, k)[i]) for k in keys} for i in range(self.num_tubes)
             ],
         }
 
@@ -314,15 +418,46 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         """Elastic twist $\\tau_i = u_{iz} - u^*_{iz}$ of every tube at the nodes (1/m)."""
         return solution.states[:, self._torsion_slice()]
 
+    def _fields(self):
+        return (
+            self.outer_diameter,
+            self.inner_diameter,
+            self.youngs_modulus,
+            self.shear_modulus,
+            self.straight_length,
+            self.curved_length,
+            self.precurvatures,
+            self.base_position,
+            self.base_rotation,
+        )
+
+
+def _bending_sum(sec, c, s, mx=0.0, my=0.0):
+    """$m + \\sum_j E_jI_j R_{\\theta_j} u^*_{j,xy}$ and $\\sum_j E_jI_j$ (eq. 3.56)."""
+    if sec.uy is None:
+        ax = mx + jnp.sum(sec.EI * sec.ux * c)
+        ay = my + jnp.sum(sec.EI * sec.ux * s)
+    else:
+        ax = mx + jnp.sum(sec.EI * (c * sec.ux - s * sec.uy))
+        ay = my + jnp.sum(sec.EI * (s * sec.ux + c * sec.uy))
+    return ax, ay, jnp.sum(sec.EI)
+
+
+def _torsion_rate(sec, uix, uiy):
+    """$\\frac{E_iI_i}{G_iJ_i}(u_{ix}u^*_{iy} - u_{iy}u^*_{ix})$, zero where a tube is
+    straight or absent (eqs. 3.20, 3.55)."""
+    if sec.uy is None:
+        return -sec.ratio * uiy * sec.ux
+    return sec.ratio * (uix * sec.uy - uiy * sec.ux)
+
 
 class ConcentricTubeRobot(AbstractConcentricTubeRobot):
     """The free-space concentric-tube model (eqs. 3.19–3.25).
 
     State $y = [p, R_B, \\psi_1 \\dots \\psi_n, \\tau_1 \\dots \\tau_n, e_2 \\dots e_n]$
-    (11 + 3n):
-    backbone position, Bishop frame $R_B$ ($u_{Bz} = 0$), each tube's angle $\\psi_i$
-    about the tangent relative to $R_B$, its twist $\\tau_i$, and the exposed lengths
-    $e_i$ of tubes 2…n ($e_i' = 1$ while the tube is present; for plots and masks):
+    (11 + 3n): backbone position, Bishop frame $R_B$ ($u_{Bz} = 0$), each tube's angle
+    $\\psi_i$ about the tangent relative to $R_B$, its twist $\\tau_i$, and the exposed
+    lengths $e_i$ of tubes 2…n ($e_i' = 1$ while present; for plots and masks):
 
     $$\\psi_i' = \\tau_i + u^*_{iz},\\quad \\tau_i' = \\frac{E_iI_i}{G_iJ_i}
     (u_{ix}u^*_{iy} - u_{iy}u^*_{ix}),\\quad u_B = \\frac{1}{EI}\\sum_j E_jI_j
@@ -331,12 +466,13 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
     (eqs. 3.19, 3.20, 3.22, 3.25), sums over the tubes present. Unknowns
     $\\tau_i(0)$; $\\psi_i(0) = \\alpha_i - \\beta_i \\tau_i(0)$ (eq. 3.23); distal
     conditions $G_iJ_i\\tau_i(\\beta_i + L_i) = 0$ (eq. 3.24). The reported frame is
-    tube 1's material frame $R_B R_z(\\psi_1)$.
+    tube 1's material frame $R_B R_z(\\psi_1)$. External loads are ignored (use
+    [`LoadedConcentricTubeRobot`][]).
 
-    `torsion` (static) selects the model of 3.3: `"full"` (torsion everywhere, the
-    model above), `"transmissional"` (torsionally rigid curved parts: torsion only in
-    the straight transmissions), `"none"` (bending only: every tube keeps its base
-    angle, $\\psi_i = \\alpha_i$).
+    `torsion_model` (static) selects the model of 3.3: `"full"` (the model above),
+    `"transmissional"` (torsionally rigid curved parts: twist only in the straight
+    parts), `"none"` (bending only: every tube keeps its base angle,
+    $\\psi_i = \\alpha_i$).
     """
 
     torsion_model: str = eqx.field(static=True, default="full")
@@ -365,10 +501,7 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
     def initial_state(self, unknowns, q, load):
         alpha, beta = self.split_actuation(q)
         tau0 = unknowns
-        if self.torsion_model == "none":
-            psi0 = alpha
-        else:
-            psi0 = alpha - beta * tau0
+        psi0 = alpha if self.torsion_model == "none" else alpha - beta * tau0
         exposed = jnp.zeros(self.num_tubes - 1, psi0.dtype)
         return jnp.concatenate(
             [self.base_position, self.base_rotation.reshape(9), psi0, tau0, exposed]
@@ -380,40 +513,25 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
         psi, tau = y[12 : 12 + n], y[12 + n : 12 + 2 * n]
         sec = self._section(q, s, segment.midpoint)
         c, sn = jnp.cos(psi), jnp.sin(psi)
-        EI_sum = 0.0
-        ubx = 0.0
-        uby = 0.0
-        for i, (present, _, EI, _, us) in enumerate(sec):
-            w = jnp.where(present, EI, 0.0)
-            EI_sum = EI_sum + w
-            ubx = ubx + w * (c[i] * us[0] - sn[i] * us[1])
-            uby = uby + w * (sn[i] * us[0] + c[i] * us[1])
-        ubx, uby = ubx / EI_sum, uby / EI_sum
-        dpsi, dtau = [], []
-        for i, (present, curved, EI, GJ, us) in enumerate(sec):
-            uix = c[i] * ubx + sn[i] * uby
-            uiy = -sn[i] * ubx + c[i] * uby
-            dt = (EI / GJ) * (uix * us[1] - uiy * us[0])
-            if self.torsion_model == "full":
-                dp = tau[i] + us[2]
-            elif self.torsion_model == "transmissional":
-                dp = jnp.where(curved, us[2], tau[i])
-            else:
-                dp = us[2]
-            dpsi.append(jnp.where(present, dp, 0.0))
-            dtau.append(jnp.where(present, dt, 0.0))
-        ub = jnp.stack([ubx, uby, jnp.zeros_like(ubx)])
-        dp = R[:, 2]
-        dR = _mat_hat_u(R, ub)
-        return jnp.concatenate(
-            [dp, dR, jnp.stack(dpsi), jnp.stack(dtau), *self._exposed_parts(sec)]
-        )
+        ax, ay, EI_sum = _bending_sum(sec, c, sn)
+        ubx, uby = ax / EI_sum, ay / EI_sum
+        uix = c * ubx + sn * uby
+        uiy = -sn * ubx + c * uby
+        dtau = _torsion_rate(sec, uix, uiy)
+        uz = 0.0 if sec.uz is None else sec.uz
+        if self.torsion_model == "full":
+            dpsi = tau + uz
+        elif self.torsion_model == "transmissional":
+            dpsi = jnp.where(sec.curved, uz, tau)
+        else:
+            dpsi = uz + jnp.zeros_like(tau)
+        dpsi = jnp.where(sec.present, dpsi, 0.0)
+        dR = _r_hat_u(R, ubx, uby, None)
+        return jnp.concatenate([R[:, 2], dR, dpsi, dtau, self._exposed_rates(sec)])
 
     def residual(self, y_end, q, load):
         n = self.num_tubes
-        tau = y_end[12 + n : 12 + 2 * n]
-        GJ = jnp.stack([t.torsional_stiffness for t in self.tubes])
-        return GJ * tau
+        return self.torsional_stiffness * y_end[12 + n : 12 + 2 * n]
 
     def residual_scale(self, q, load):
         return jnp.full(self.num_tubes, self.moment_scale())
@@ -425,27 +543,26 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
 
     def with_torsion_model(self, torsion_model: TorsionModel) -> "ConcentricTubeRobot":
         """The same robot under another torsion model of 3.3."""
-        return ConcentricTubeRobot(
-            self.tubes, self.base_position, self.base_rotation, torsion_model
-        )
+        return ConcentricTubeRobot(*self._fields(), torsion_model)
 
     def loaded(self) -> "LoadedConcentricTubeRobot":
         """The same robot under the loaded model (eq. 3.58)."""
-        return LoadedConcentricTubeRobot(self.tubes, self.base_position, self.base_rotation)
+        return LoadedConcentricTubeRobot(*self._fields())
 
 
 class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
     """The externally loaded concentric-tube model (eq. 3.58; eqs. 5.17–5.21).
 
     State $y = [p, R_1, n, m^b_x, m^b_y, \\tau_1 \\dots \\tau_n, \\theta_1 \\dots
-    \\theta_n, e_2 \\dots e_n]$ (16 + 3n): position, tube 1's material frame, internal force (base
-    frame), the bending part of the total moment in tube 1's frame, each tube's twist,
-    its angle $\\theta_i$ relative to tube 1 ($\\theta_1 \\equiv 0$), and the exposed
-    lengths $e_i$ ($e_i' = 1$ while tube $i$ is present; for plots and masks):
+    \\theta_n, e_2 \\dots e_n]$ (16 + 3n): position, tube 1's material frame, internal
+    force (base frame), the bending part of the total moment in tube 1's frame, each
+    tube's twist, its angle $\\theta_i$ relative to tube 1 ($\\theta_1 \\equiv 0$), and
+    the exposed lengths $e_i$ ($e_i' = 1$ while tube $i$ is present). With
 
     $$u_{1,xy} = \\frac{1}{EI}\\Big(m^b_{xy} + \\sum_j R_{\\theta_j} E_jI_j u^*_{j,xy}\\Big),
     \\quad u_{i,xy} = R_{\\theta_i}^T u_{1,xy},\\quad u_{iz} = \\tau_i + u^*_{iz}$$
-    (eqs. 3.56, 3.57) and
+
+    (eqs. 3.56, 3.57):
 
     $$p' = R_1e_3,\\ R_1' = R_1\\hat u_1,\\ \\theta_i' = u_{iz} - u_{1z},\\
     \\tau_i' = \\frac{E_iI_i}{G_iJ_i}(u_{ix}u^*_{iy} - u_{iy}u^*_{ix})
@@ -459,8 +576,10 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
     $G_iJ_i\\tau_i(\\beta_i + L_i) = 0$, $m^b_{xy}(\\ell) = (R_1^TL)_{xy}$. Point loads
     jump $n$ and $m$ at their arc lengths (3.4.4).
 
-    `formulation` (static): `"moment"` (the $m^b$ states above) or `"curvature"` (the
-    alternate form with $u_{1,xy}$ as states, eq. 3.54; used to cross-check).
+    `formulation` (static): `"moment"` (the $m^b$ states above) or `"curvature"`
+    (the alternate form with $u_{1,xy}$ as states, eq. 3.54, whose states jump where
+    the section changes; it exists to cross-check the moment form). The unknowns are
+    $[\\tau(0), m^b_{xy}(0)]$ in both.
     """
 
     formulation: str = eqx.field(static=True, default="moment")
@@ -490,77 +609,52 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
 
     def free_space(self, torsion_model: TorsionModel = "full") -> ConcentricTubeRobot:
         """The same robot under the free-space model (eqs. 3.19–3.25)."""
-        return ConcentricTubeRobot(
-            self.tubes, self.base_position, self.base_rotation, torsion_model
-        )
+        return ConcentricTubeRobot(*self._fields(), torsion_model)
 
     def with_formulation(self, formulation) -> "LoadedConcentricTubeRobot":
-        return LoadedConcentricTubeRobot(
-            self.tubes, self.base_position, self.base_rotation, formulation
-        )
-
-    # --- loads -----------------------------------------------------------------------
-
-    def _point_arc_lengths(self, q, load):
-        return jnp.clip(load.point_arc_lengths, 0.0, self.arc_length(q))
+        """The same robot with the `"moment"` or `"curvature"` state form."""
+        return LoadedConcentricTubeRobot(*self._fields(), formulation)
 
     def _proximal_force(self, q, load):
         """$n(0) = F_\\ell + f\\ell + \\sum_j F_j$: every external force lies distal."""
-        ell = self.arc_length(q)
-        n0 = load.tip_force + load.distributed_force * ell
+        n0 = load.tip_force + load.distributed_force * self.arc_length(q)
         if load.num_point_loads:
             n0 = n0 + jnp.sum(load.point_forces, axis=0)
         return n0
 
     # --- the problem -------------------------------------------------------------------
 
+    def _m_to_u(self, mxy, theta, sec):
+        """eq. 3.56: $u_{1,xy}$ from $m^b_{xy}$."""
+        ax, ay, EI_sum = _bending_sum(sec, jnp.cos(theta), jnp.sin(theta), mxy[0], mxy[1])
+        return jnp.stack([ax, ay]) / EI_sum
+
+    def _u_to_m(self, u1xy, theta, sec):
+        """Inverse of eq. 3.56."""
+        ax, ay, EI_sum = _bending_sum(sec, jnp.cos(theta), jnp.sin(theta))
+        return jnp.stack([EI_sum * u1xy[0] - ax, EI_sum * u1xy[1] - ay])
+
     def initial_state(self, unknowns, q, load):
         n = self.num_tubes
         alpha, beta = self.split_actuation(q)
-        tau0, mxy0 = unknowns[:n], unknowns[n:]
+        tau0, xy0 = unknowns[:n], unknowns[n:]
         a1 = alpha[0] - beta[0] * tau0[0]
         R0 = self.base_rotation @ _rot_z(jnp.cos(a1), jnp.sin(a1))
         theta0 = alpha - alpha[0] - (beta * tau0 - beta[0] * tau0[0])
         if self.formulation == "curvature":
-            # The segment just after s = 0 decides u_1xy(0+) from m^b_xy(0).
-            seg = self.breakpoints(q, load)
-            sec = self._section(q, seg[0], 0.5 * (seg[0] + seg[1]))
-            mxy0 = self._u1xy(mxy0, theta0, sec)
+            b = self.breakpoints(q, load)
+            xy0 = self._m_to_u(xy0, theta0, self._section(q, b[0], 0.5 * (b[0] + b[1])))
         return jnp.concatenate(
             [
                 self.base_position,
                 R0.reshape(9),
                 self._proximal_force(q, load),
-                mxy0,
+                xy0,
                 tau0,
                 theta0,
                 jnp.zeros(n - 1, theta0.dtype),
             ]
         )
-
-    @staticmethod
-    def _u1xy(mxy, theta, sec):
-        """eq. 3.56."""
-        c, s = jnp.cos(theta), jnp.sin(theta)
-        EI_sum, ax, ay = 0.0, mxy[0], mxy[1]
-        for i, (present, _, EI, _, us) in enumerate(sec):
-            w = jnp.where(present, EI, 0.0)
-            EI_sum = EI_sum + w
-            ax = ax + w * (c[i] * us[0] - s[i] * us[1])
-            ay = ay + w * (s[i] * us[0] + c[i] * us[1])
-        return jnp.stack([ax / EI_sum, ay / EI_sum])
-
-    @staticmethod
-    def _mxy(u1xy, theta, sec):
-        """Inverse of eq. 3.56: $m^b_{xy}$ from $u_{1,xy}$."""
-        c, s = jnp.cos(theta), jnp.sin(theta)
-        EI_sum, ax, ay = 0.0, 0.0, 0.0
-        for i, (present, _, EI, _, us) in enumerate(sec):
-            w = jnp.where(present, EI, 0.0)
-            EI_sum = EI_sum + w
-            ax = ax + w * (c[i] * us[0] - s[i] * us[1])
-            ay = ay + w * (s[i] * us[0] + c[i] * us[1])
-        return jnp.stack([EI_sum * u1xy[0] - ax, EI_sum * u1xy[1] - ay])
 
     def vector_field(self, s, y, q, load, segment: Segment):
         n = self.num_tubes
@@ -572,78 +666,69 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         sec = self._section(q, s, segment.midpoint)
         c, sn = jnp.cos(theta), jnp.sin(theta)
         if self.formulation == "moment":
-            u1xy = self._u1xy(xy, theta, sec)
+            ax, ay, EI_sum = _bending_sum(sec, c, sn, xy[0], xy[1])
+            u1x, u1y = ax / EI_sum, ay / EI_sum
         else:
-            u1xy = xy
-        u1x, u1y = u1xy[0], u1xy[1]
-        u1z = tau[0] + sec[0][4][2]
-        l_b = _mat_t_vec(R, load.distributed_moment)
-        n_b = _mat_t_vec(R, nf)
-        dtheta, dtau = [], []
-        mbz = 0.0
-        # For the curvature form (eq. 3.54): sum of R_θi K_i (θ_i' dR^T/dθ u_1 - u_i*')
-        # + R_θi û_i K_i (u_i - u_i*) over tubes, and K = Σ K_i.
-        acc_x, acc_y, EI_sum = 0.0, 0.0, 0.0
-        for i, (present, curved, EI, GJ, us) in enumerate(sec):
-            uix = c[i] * u1x + sn[i] * u1y
-            uiy = -sn[i] * u1x + c[i] * u1y
-            uiz = tau[i] + us[2]
-            dt = (EI / GJ) * (uix * us[1] - uiy * us[0])
-            if i == 0:
-                dt = dt - l_b[2] / GJ
-            dth = uiz - u1z
-            dtau.append(jnp.where(present, dt, 0.0))
-            dtheta.append(jnp.where(present, dth, 0.0))
-            mbz = mbz + jnp.where(present, GJ * tau[i], 0.0)
-            if self.formulation == "curvature":
-                w = jnp.where(present, EI, 0.0)
-                EI_sum = EI_sum + w
-                # d/ds of u_i* in the tube frame, inside the curved part only.
-                tube = self.tubes[i]
-                trans = self.tube_transitions(q)[i]
-                dus = jnp.where(
-                    curved & present,
-                    tube.precurvature.derivative(jnp.maximum(s - trans, 0.0)),
-                    0.0,
-                )
-                # θ_i' dR_θ^T/dθ u_1 (xy part): dR^T/dθ = [[-s, c], [-c, -s]].
-                ax = dth * (-sn[i] * u1x + c[i] * u1y) - dus[0]
-                ay = dth * (-c[i] * u1x - sn[i] * u1y) - dus[1]
-                # û_i K_i (u_i - u_i*), K_i = diag(EI, EI, GJ).
-                kx, ky, kz = EI * (uix - us[0]), EI * (uiy - us[1]), GJ * (uiz - us[2])
-                wx = uiy * kz - uiz * ky
-                wy = uiz * kx - uix * kz
-                bx, by = EI * ax + wx, EI * ay + wy
-                acc_x = acc_x + jnp.where(present, c[i] * bx - sn[i] * by, 0.0)
-                acc_y = acc_y + jnp.where(present, sn[i] * bx + c[i] * by, 0.0)
-        u1 = jnp.stack([u1x, u1y, u1z])
+            u1x, u1y = xy[0], xy[1]
+        uz_star = jnp.zeros_like(tau) if sec.uz is None else sec.uz
+        uiz = tau + uz_star
+        u1z = uiz[0]
+        uix = c * u1x + sn * u1y
+        uiy = -sn * u1x + c * u1y
+        n_b = _rt_v(R, nf)
+        dtau = _torsion_rate(sec, uix, uiy)
+        l_b = _rt_v(R, load.distributed_moment)
+        dtau = dtau.at[0].add(-l_b[2] / sec.GJ[0])
+        dtheta = jnp.where(sec.present, uiz - u1z, 0.0)
         if self.formulation == "moment":
+            mbz = jnp.sum(jnp.where(sec.present, sec.GJ * tau, 0.0))
             mx, my = xy[0], xy[1]
-            # -û m^b - ê3 R^T n - R^T l, xy components.
+            # (-û1 m^b - ê3 R1^T n - R1^T l)_xy
             dmx = -(u1y * mbz - u1z * my) + n_b[1] - l_b[0]
             dmy = -(u1z * mx - u1x * mbz) - n_b[0] - l_b[1]
             dxy = jnp.stack([dmx, dmy])
         else:
-            # eq. 3.54: u_1xy' = -K^-1 (Σ ... + ê3 R^T n + R^T l)_xy.
-            dxy = -jnp.stack([acc_x - n_b[1] + l_b[0], acc_y + n_b[0] + l_b[1]]) / EI_sum
-        dp = R[:, 2]
-        dR = _mat_hat_u(R, u1)
-        dn = -load.distributed_force
+            dxy = self._curvature_rate(q, s, sec, c, sn, u1x, u1y, uix, uiy, uiz, dtheta,
+                                       n_b, l_b)
+        dR = _r_hat_u(R, u1x, u1y, u1z)
         return jnp.concatenate(
-            [dp, dR, dn, dxy, jnp.stack(dtau), jnp.stack(dtheta), *self._exposed_parts(sec)]
+            [R[:, 2], dR, -load.distributed_force, dxy, dtau, dtheta,
+             self._exposed_rates(sec)]
         )
+
+    def _curvature_rate(self, q, s, sec, c, sn, u1x, u1y, uix, uiy, uiz, dtheta, n_b, l_b):
+        """eq. 3.54: $u_{1,xy}' = -K^{-1}\\big(\\sum_i R_{\\theta_i}(K_i(\\theta_i'
+        \\frac{dR_{\\theta_i}^T}{d\\theta_i}u_1 - u_i^{*\\prime}) + \\hat u_i K_i(u_i -
+        u_i^*)) + \\hat e_3R_1^Tn + R_1^Tl\\big)_{xy}$."""
+        du = self._precurvature_derivative(q, s, sec)
+        zero = jnp.zeros_like(uix)
+        usx = sec.ux
+        usy = zero if sec.uy is None else sec.uy
+        usz = zero if sec.uz is None else sec.uz
+        # θ_i' dR_θ^T/dθ u_1, xy part: dR^T/dθ = [[-s, c], [-c, -s]].
+        ax = dtheta * (-sn * u1x + c * u1y) - du[:, 0]
+        ay = dtheta * (-c * u1x - sn * u1y) - du[:, 1]
+        EI = sec.EI
+        GJ = jnp.where(sec.present, sec.GJ, 0.0)
+        kx, ky, kz = EI * (uix - usx), EI * (uiy - usy), GJ * (uiz - usz)
+        wx = uiy * kz - uiz * ky
+        wy = uiz * kx - uix * kz
+        bx, by = EI * ax + wx, EI * ay + wy
+        acc_x = jnp.sum(c * bx - sn * by)
+        acc_y = jnp.sum(sn * bx + c * by)
+        EI_sum = jnp.sum(EI)
+        return -jnp.stack([acc_x - n_b[1] + l_b[0], acc_y + n_b[0] + l_b[1]]) / EI_sum
 
     def jump(self, k, s, y, q, load):
         n = self.num_tubes
-        s_break = self.breakpoints(q, load)
+        theta = y[17 + n : 17 + 2 * n]
+        mxy = y[15:17]
         if self.formulation == "curvature":
             # u_1xy jumps where the section changes; m^b_xy is continuous.
-            theta = y[17 + n : 17 + 2 * n]
-            before = self._section(q, s, 0.5 * (s_break[k - 1] + s_break[k]))
-            after = self._section(q, s, 0.5 * (s_break[k] + s_break[k + 1]))
-            mxy = self._mxy(y[15:17], theta, before)
-        else:
-            mxy = y[15:17]
+            b = self.breakpoints(q, load)
+            before = self._section(q, s, 0.5 * (b[k - 1] + b[k]))
+            after = self._section(q, s, 0.5 * (b[k] + b[k + 1]))
+            mxy = self._u_to_m(mxy, theta, before)
         R = y[3:12].reshape(3, 3)
         nf = y[12:15]
         tau = y[17 : 17 + n]
@@ -656,28 +741,27 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
             moment = jnp.sum(jnp.where(is_load[:, None], load.point_moments, 0.0), axis=0)
             # Equilibrium of an element around s: n(s+) = n(s-) - F, m(s+) = m(s-) - L.
             nf = nf - force
-            mb = _mat_t_vec(R, moment)
+            mb = _rt_v(R, moment)
             mxy = mxy - mb[:2]
-            tau = tau.at[0].add(-mb[2] / self.tubes[0].torsional_stiffness)
+            tau = tau.at[0].add(-mb[2] / self.torsional_stiffness[0])
         if self.formulation == "curvature":
-            mxy = self._u1xy(mxy, y[17 + n : 17 + 2 * n], after)
+            mxy = self._m_to_u(mxy, theta, after)
         return jnp.concatenate([y[:12], nf, mxy, tau, y[17 + n :]])
 
     def _end_mxy(self, y_end, q, load):
         if self.formulation == "moment":
             return y_end[15:17]
         n = self.num_tubes
-        s_break = self.breakpoints(q, load)
-        sec = self._section(q, s_break[-1], 0.5 * (s_break[-2] + s_break[-1]))
-        return self._mxy(y_end[15:17], y_end[17 + n : 17 + 2 * n], sec)
+        b = self.breakpoints(q, load)
+        sec = self._section(q, b[-1], 0.5 * (b[-2] + b[-1]))
+        return self._u_to_m(y_end[15:17], y_end[17 + n : 17 + 2 * n], sec)
 
     def residual(self, y_end, q, load):
         n = self.num_tubes
         R = y_end[3:12].reshape(3, 3)
         tau = y_end[17 : 17 + n]
-        GJ = jnp.stack([t.torsional_stiffness for t in self.tubes])
-        L_b = _mat_t_vec(R, load.tip_moment)
-        torsion = (GJ * tau).at[0].add(-L_b[2])
+        L_b = _rt_v(R, load.tip_moment)
+        torsion = (self.torsional_stiffness * tau).at[0].add(-L_b[2])
         bending = self._end_mxy(y_end, q, load) - L_b[:2]
         return jnp.concatenate([torsion, bending])
 
@@ -689,32 +773,20 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
 
     # --- outputs -----------------------------------------------------------------------
 
-    def internal_wrench(self, solution, q, load=None):
-        """Total internal force $n$ and moment $m$ (base frame) at the solution's nodes:
-        $m = R_1 [m^b_x, m^b_y, \\sum_i G_iJ_i\\tau_i]$ (tubes present)."""
-        load = Load() if load is None else load
-        states = solution.states
+    def internal_wrench(self, solution):
+        """Total internal force $n$ and moment $m$ (base frame) at the solution's nodes,
+        $m = R_1 [m^b_x, m^b_y, \\sum_i G_iJ_i\\tau_i]$ over the tubes present (moment
+        form only)."""
+        if self.formulation != "moment":
+            raise ValueError("internal_wrench needs formulation = 'moment'")
         n = self.num_tubes
-        ends = self.tube_ends(q)
-        GJ = jnp.stack([t.torsional_stiffness for t in self.tubes])
-        s_break = self.breakpoints(q, load)
-        nodes = solution.s.shape[0] // (s_break.shape[0] - 1)
-        # Which segment each node belongs to (nodes are laid out segment by segment).
-        seg = jnp.repeat(jnp.arange(s_break.shape[0] - 1), nodes)
-        mid = 0.5 * (s_break[seg] + s_break[seg + 1])
-        present = jnp.stack([(mid < ends[i]) | (i == 0) for i in range(n)], axis=1)
-
-        def one(y, mid_j):
-            if self.formulation == "moment":
-                mxy = y[15:17]
-            else:
-                sec = self._section(q, mid_j, mid_j)
-                mxy = self._mxy(y[15:17], y[17 + n : 17 + 2 * n], sec)
-            return mxy
-
-        mxy = jax.vmap(one)(states, mid)
-        mz = jnp.sum(jnp.where(present, GJ * states[:, 17 : 17 + n], 0.0), axis=1)
-        mb = jnp.concatenate([mxy, mz[:, None]], axis=1)
+        states = solution.states
+        present = self.tube_mask(solution)
+        mz = jnp.sum(
+            jnp.where(present, self.torsional_stiffness[None, :] * states[:, 17 : 17 + n], 0.0),
+            axis=1,
+        )
+        mb = jnp.concatenate([states[:, 15:17], mz[:, None]], axis=1)
         m = jnp.einsum("nij,nj->ni", solution.rotation, mb)
         return states[:, 12:15], m
 
@@ -915,15 +987,21 @@ def make_robot(
         raise ValueError("a concentric-tube robot needs at least one tube")
     p0 = _f(base_position)
     R0 = jnp.eye(3) if base_rotation is None else _f(base_rotation)
+    fields = [
+        jnp.stack([getattr(t, k) for t in tubes])
+        for k in ("outer_diameter", "inner_diameter", "youngs_modulus", "shear_modulus",
+                  "straight_length", "curved_length")
+    ]
+    fields += [tuple(t.precurvature for t in tubes), p0, R0]
     if model == "loaded":
-        return LoadedConcentricTubeRobot(tubes, p0, R0)
+        return LoadedConcentricTubeRobot(*fields)
     torsion = {"free_space": "full", "transmissional_torsion": "transmissional",
                "bending_only": "none"}
     if model not in torsion:
         raise ValueError(
             f"model = {model!r}: must be one of loaded, {', '.join(torsion)}"
         )
-    return ConcentricTubeRobot(tubes, p0, R0, torsion[model])
+    return ConcentricTubeRobot(*fields, torsion[model])
 
 
 __all__ = [

@@ -1,0 +1,201 @@
+"""Benchmarks of the concentric-tube models on the Table 5.1 robot (float64, CPU).
+
+    python benchmarks/concentric.py [--batch 1000 10000] [--steps 16] [--devices 1 2]
+
+Reports, for the free-space and the loaded model:
+
+- integration accuracy: tip-position error of fixed-step RK4 against a converged
+  reference (256 steps per segment) over random configurations;
+- compile time (first call) apart from run time;
+- warm single-solve latency: each solve warm-started from the solution of a
+  neighbouring configuration (a teleoperation-like path);
+- cold batched throughput (vmapped `solve`, default cold guess) and the fraction
+  converged, on one host device and, in a subprocess with
+  `XLA_FLAGS=--xla_force_host_platform_device_count=2`, on two (`NamedSharding` on the
+  batch axis).
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROBOT = Path(__file__).resolve().parents[1] / "robots" / "table5_1.toml"
+
+
+def _setup():
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+def random_actuations(model, n, seed=0):
+    """Uniform α in (−π, π] and admissible β (inner tubes behind, reaching further)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    L = np.asarray(model.lengths)
+    k = model.num_tubes
+    alpha = rng.uniform(-np.pi, np.pi, (n, k))
+    beta = np.zeros((n, k))
+    for j in range(n):
+        b = [0.0] * k
+        b[k - 1] = rng.uniform(-L[k - 1], 0.0)
+        for i in range(k - 2, -1, -1):
+            lo = max(b[i + 1] + L[i + 1] - L[i], -L[i] + 1e-3)
+            b[i] = rng.uniform(lo, b[i + 1])
+        beta[j] = b
+    return np.concatenate([alpha, beta], axis=1)
+
+
+def _models():
+    from ctr_jax.io import load_robot
+
+    loaded = load_robot(ROBOT)
+    return loaded.free_space(), loaded
+
+
+def accuracy(steps, num=20):
+    import jax
+    import numpy as np
+
+    from ctr_jax import FixedStep, Load, solve
+
+    free, loaded = _models()
+    qs = random_actuations(loaded, num, seed=1)
+    load = Load(tip_force=(0.0, 0.0, -0.4))
+    out = {}
+    for name, model, ld in (("free", free, Load()), ("loaded", loaded, load)):
+        ref_fn = jax.jit(jax.vmap(lambda q: solve(model, q, ld,
+                                                   integrator=FixedStep(steps_per_segment=256))))
+        ref = ref_fn(qs)
+        errs = {}
+        for n in steps:
+            fn = jax.jit(jax.vmap(lambda q, g: solve(model, q, ld, guess=g,
+                                                      integrator=FixedStep(steps_per_segment=n))))
+            sol = fn(qs, ref.unknowns)
+            ok = np.asarray(sol.converged & ref.converged)
+            e = np.linalg.norm(np.asarray(sol.tip_position - ref.tip_position), axis=1)[ok]
+            errs[n] = float(e.max()) if len(e) else float("nan")
+        out[name] = errs
+    return out
+
+
+def _timeit(fn, *args, repeat=200):
+    import jax
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    times.sort()
+    return compile_s, times[len(times) // 2]
+
+
+def warm_latency(steps):
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from ctr_jax import FixedStep, Load, solve
+
+    free, loaded = _models()
+    integ = FixedStep(steps_per_segment=steps)
+    q0 = jnp.asarray(random_actuations(loaded, 1, seed=2)[0])
+    dq = jnp.asarray(np.r_[np.full(3, 1e-3), np.full(3, 1e-5)])  # 0.06°, 10 µm
+    load = Load(tip_force=(0.0, 0.0, -0.4))
+    out = {}
+    for name, model, ld in (("free", free, Load()), ("loaded", loaded, load)):
+        f = eqx.filter_jit(lambda q, g: solve(model, q, ld, guess=g, integrator=integ))
+        start = f(q0, model.initial_guess(q0, ld))
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(q0 + dq, start.unknowns))
+        # Chain along a path: each solve starts from the previous one.
+        sol = start
+        q = q0
+        times = []
+        conv = 0
+        for _ in range(300):
+            q = q + dq
+            t0 = time.perf_counter()
+            sol = f(q, sol.unknowns)
+            jax.block_until_ready(sol)
+            times.append(time.perf_counter() - t0)
+            conv += bool(sol.converged)
+        times.sort()
+        out[name] = {"median_us": 1e6 * times[len(times) // 2], "converged": conv / 300,
+                     "iterations_last": int(sol.iterations)}
+    return out
+
+
+def batched(batch_sizes, steps, devices):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    from ctr_jax import FixedStep, Load, solve
+
+    free, loaded = _models()
+    integ = FixedStep(steps_per_segment=steps)
+    load = Load(tip_force=(0.0, 0.0, -0.4))
+    mesh = Mesh(np.array(jax.devices()[:devices]), ("batch",))
+    shard = NamedSharding(mesh, PartitionSpec("batch"))
+    out = {}
+    for name, model, ld in (("free", free, Load()), ("loaded", loaded, load)):
+        fn = jax.jit(jax.vmap(lambda q: solve(model, q, ld, integrator=integ)))
+        res = {}
+        for n in batch_sizes:
+            qs = jax.device_put(jnp.asarray(random_actuations(loaded, n, seed=3)), shard)
+            t0 = time.perf_counter()
+            sol = jax.block_until_ready(fn(qs))
+            first = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            sol = jax.block_until_ready(fn(qs))
+            run = time.perf_counter() - t0
+            res[n] = {"solves_per_s": n / run, "first_call_s": first, "run_s": run,
+                      "converged": float(jnp.mean(sol.converged))}
+        out[name] = res
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--batch", type=int, nargs="+", default=[1000, 10000])
+    ap.add_argument("--steps", type=int, default=16)
+    ap.add_argument("--devices", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--only", choices=["accuracy", "warm", "batched"], default=None)
+    ap.add_argument("--json", action="store_true", help="(internal) print JSON only")
+    args = ap.parse_args()
+    _setup()
+    if args.json:  # the subprocess for one device count
+        print(json.dumps(batched(args.batch, args.steps, args.devices[0])))
+        return
+    if args.only in (None, "accuracy"):
+        acc = accuracy([8, 16, 32])
+        print("max tip error vs 256 steps/segment (m):", json.dumps(acc))
+    if args.only in (None, "warm"):
+        print("warm chained solves:", json.dumps(warm_latency(args.steps)))
+    if args.only in (None, "batched"):
+        for d in args.devices:
+            env = dict(os.environ)
+            env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
+                                f" --xla_force_host_platform_device_count={d}").strip()
+            r = subprocess.run(
+                [sys.executable, __file__, "--json", "--devices", str(d), "--steps",
+                 str(args.steps), "--batch", *map(str, args.batch)],
+                env=env, capture_output=True, text=True, check=True,
+            )
+            print(f"{d} host device(s), cold batched:", r.stdout.strip().splitlines()[-1])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,232 @@
+"""Multiple equilibria and continuation (dissertation, 3.2.8).
+
+A concentric-tube configuration can have several equilibria; one solve from one guess
+finds one of them. [`find_equilibria`][] searches from a batch of guesses and keeps the
+distinct roots; [`follow_path`][] follows one equilibrium branch along an actuation
+path, each solve warm-started from the last, and reports where the branch disappears
+and the robot snaps to another one.
+
+Written against the core's interface ([`solve`][] with `guess=`), so it works for any
+model, not only concentric-tube robots.
+"""
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from ._core.integrate import AbstractIntegrator
+from ._core.shooting import Newton
+from ._core.solve import DEFAULT_INTEGRATOR, Solution, solve
+from ._load import Load
+
+#: Newton from a guess without falling back to continuation (stays near the guess).
+LOCAL_NEWTON = Newton(max_steps=40, continuation=False, max_total_steps=40)
+
+
+class Equilibria(NamedTuple):
+    """The distinct equilibria of one configuration.
+
+    **Fields:** `solutions`: a [`Solution`][] whose fields have a leading axis, one entry
+    per distinct equilibrium, sorted by their first unknown; `residual_norm`: the scaled
+    residual of each (also in `solutions`); `count`: how many.
+    """
+
+    solutions: Solution
+    residual_norm: Float[Array, " M"]
+    count: int
+
+
+def default_guesses(model, num_guesses: int = 64, *, key=0, scale=None):
+    """Starting guesses for [`find_equilibria`][]: the model's cold guess plus
+    `num_guesses - 1` uniform draws.
+
+    For concentric-tube models the torsion unknowns $\\tau_i(0)$ are drawn in
+    $[-s, s]$ with $s$ = `scale` (default: three times the largest precurvature,
+    1/m) and the bending unknowns of the loaded model start at zero.
+
+    **Returns:** array of shape (num_guesses, model.num_unknowns).
+    """
+    nu = model.num_unknowns
+    if scale is None:
+        kappas = [
+            float(jnp.max(jnp.abs(p(jnp.asarray(0.0)))))
+            for p in getattr(model, "precurvatures", ())
+        ]
+        scale = 3.0 * max(kappas + [1.0])
+    n_tor = getattr(model, "num_tubes", nu)
+    draws = jax.random.uniform(
+        jax.random.PRNGKey(key), (num_guesses - 1, n_tor), minval=-scale, maxval=scale
+    )
+    draws = jnp.concatenate([draws, jnp.zeros((num_guesses - 1, nu - n_tor))], axis=1)
+    cold = model.initial_guess(model.default_actuation(), Load())[None]
+    return jnp.concatenate([cold, draws], axis=0)
+
+
+@eqx.filter_jit
+def _solve_batch(model, q, load, guesses, integrator, newton):
+    return jax.vmap(
+        lambda g: solve(model, q, load, guess=g, integrator=integrator, newton=newton)
+    )(guesses)
+
+
+def find_equilibria(
+    model,
+    q,
+    load: Load | None = None,
+    *,
+    guesses=None,
+    num_guesses: int = 64,
+    key: int = 0,
+    integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
+    newton: Newton = LOCAL_NEWTON,
+    tol: float = 1e-6,
+) -> Equilibria:
+    """All equilibria of one configuration reachable from a batch of guesses.
+
+    Solves from every guess at once (a vmapped [`solve`][] with `guess=`, local Newton
+    without continuation so each run stays near its guess), drops the runs that did
+    not converge, and merges roots whose unknowns agree to `tol` (relative to the
+    largest unknown).
+
+    **Arguments:**
+
+    - `model`, `q`, `load`: the configuration.
+    - `guesses`: shape (G, model.num_unknowns); default [`default_guesses`][]
+      (`num_guesses`, `key`).
+    - `integrator`, `newton`: passed to [`solve`][].
+    - `tol`: the merge tolerance.
+
+    **Returns:** [`Equilibria`][].
+    """
+    load = Load() if load is None else load
+    q = jnp.asarray(q, dtype=jnp.result_type(float))
+    if guesses is None:
+        guesses = default_guesses(model, num_guesses, key=key)
+    sols = _solve_batch(model, q, load, jnp.asarray(guesses), integrator, newton)
+    ok = np.asarray(sols.converged)
+    u = np.asarray(sols.unknowns)
+    size = max(float(np.max(np.abs(u[ok]))) if ok.any() else 1.0, 1e-12)
+    keep: list[int] = []
+    for j in np.nonzero(ok)[0]:
+        if all(np.max(np.abs(u[j] - u[i])) > tol * size for i in keep):
+            keep.append(int(j))
+    keep.sort(key=lambda j: tuple(u[j]))
+    idx = jnp.asarray(keep, dtype=int)
+    unique = jax.tree.map(lambda x: x[idx], sols)
+    return Equilibria(unique, unique.residual_norm, len(keep))
+
+
+class PathResult(NamedTuple):
+    """A followed equilibrium branch.
+
+    **Fields:**
+
+    - `actuations`: the path, shape (K, num_actuators).
+    - `unknowns`, `tip_position`: per step, shapes (K, num_unknowns) and (K, 3).
+    - `converged`: the step has a solution (after a snap, on the new branch).
+    - `on_branch`: the warm-started local Newton stayed on the followed branch.
+    - `snapped`: the followed branch disappeared at this step (the robot snaps);
+      `snap_indices` lists those steps.
+    - `solutions`: the [`Solution`][] of every step, fields with a leading axis K.
+    """
+
+    actuations: Float[Array, "K q"]
+    unknowns: Float[Array, "K u"]
+    tip_position: Float[Array, "K 3"]
+    converged: Bool[Array, " K"]
+    on_branch: Bool[Array, " K"]
+    snapped: Bool[Array, " K"]
+    snap_indices: list
+    solutions: Solution
+
+
+def follow_path(
+    model,
+    actuations,
+    load: Load | None = None,
+    *,
+    guess=None,
+    integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
+    jump_factor: float = 10.0,
+) -> PathResult:
+    """Follow an equilibrium along an actuation path (continuation, 3.2.8).
+
+    Step $k$ is solved by local Newton from the unknowns of step $k - 1$ (the first
+    from `guess`, default a full [`solve`][]). A step where that fails, or where the
+    tip jumps by more than `jump_factor` times the largest tip increment seen so far
+    on the branch, is a snap: the followed branch has disappeared (a fold, 3.2.8). The
+    robot is then put on the equilibrium that a full [`solve`][] (damped Newton from
+    the last state, continuation if needed) finds, and followed from there.
+
+    **Arguments:**
+
+    - `model`, `load`: the robot and a fixed load.
+    - `actuations`: shape (K, num_actuators), small steps.
+    - `guess`: unknowns of the equilibrium at the first actuation.
+
+    **Returns:** [`PathResult`][].
+    """
+    load = Load() if load is None else load
+    qs = jnp.asarray(actuations, dtype=jnp.result_type(float))
+    us, tips, conv, onb, snaps, sols = [], [], [], [], [], []
+    if guess is None:
+        # An explicit cold guess shares the compilation of the snap solves below.
+        cold = model.initial_guess(qs[0], load)
+        first = solve(model, qs[0], load, guess=cold, integrator=integrator)
+    else:
+        first = solve(model, qs[0], load, guess=jnp.asarray(guess), integrator=integrator,
+                      newton=LOCAL_NEWTON)
+    prev = first
+    largest_step = 0.0
+    for k in range(qs.shape[0]):
+        if k == 0:
+            sol = first
+            stayed = bool(sol.converged)
+            snapped = False
+        else:
+            sol = solve(model, qs[k], load, guess=prev.unknowns, integrator=integrator,
+                        newton=LOCAL_NEWTON)
+            stayed = bool(sol.converged)
+            if stayed:
+                step = float(jnp.linalg.norm(sol.tip_position - prev.tip_position))
+                if largest_step > 0.0 and step > jump_factor * largest_step:
+                    stayed = False
+                else:
+                    largest_step = max(largest_step, step)
+            snapped = not stayed
+            if snapped:
+                sol = solve(model, qs[k], load, guess=prev.unknowns, integrator=integrator)
+                largest_step = 0.0
+        sols.append(sol)
+        us.append(sol.unknowns)
+        tips.append(sol.tip_position)
+        conv.append(bool(sol.converged))
+        onb.append(stayed)
+        snaps.append(snapped)
+        if bool(sol.converged):
+            prev = sol
+    snapped = np.asarray(snaps)
+    return PathResult(
+        qs,
+        jnp.stack(us),
+        jnp.stack(tips),
+        jnp.asarray(conv),
+        jnp.asarray(onb),
+        jnp.asarray(snapped),
+        [int(i) for i in np.nonzero(snapped)[0]],
+        jax.tree.map(lambda *x: jnp.stack(x), *sols),
+    )
+
+
+__all__ = [
+    "Equilibria",
+    "LOCAL_NEWTON",
+    "PathResult",
+    "default_guesses",
+    "find_equilibria",
+    "follow_path",
+]
