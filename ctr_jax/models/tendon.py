@@ -22,7 +22,7 @@ eq. 4.15.
 """
 
 from collections.abc import Sequence
-from typing import Literal
+from typing import ClassVar, Literal
 
 import equinox as eqx
 import jax
@@ -116,6 +116,10 @@ class TendonRobot(AbstractRobotModel):
     cross_section_radius: Float[Array, ""] | None
     tendon_model: str = eqx.field(static=True)
     early: tuple[int, ...] = eqx.field(static=True)
+
+    # Segments in one `lax.scan`: `jump` and `vector_field` only use traced
+    # breakpoint data (never the segment index in Python).
+    scan_segments: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -246,7 +250,7 @@ class TendonRobot(AbstractRobotModel):
         return tau
 
     def _route_samples(self, s):
-        """$r_i, \dot r_i, \ddot r_i$ of every tendon at `s`, each of shape (tendons, 3)."""
+        """$r_i, \\dot r_i, \\ddot r_i$ of every tendon at `s`, each (tendons, 3)."""
         samples = [route(s) for route in self.routes]
         return tuple(jnp.stack([x[j] for x in samples]) for j in range(3))
 
@@ -332,6 +336,20 @@ class TendonRobot(AbstractRobotModel):
         return F, L
 
     def jump(self, k, s, y, q, load):
+        """The transition at interior breakpoint `k` (eq. 4.18–4.20).
+
+        Point loads and tendon terminations change $n$ and $m$ by eq. 4.20. In the
+        coupled model a jump of the curvature (a point moment, a tendon ending, a
+        precurvature step) or, with extension, of the strain also kinks every tendon
+        that runs on: its tangent $\\dot p_i \\propto R(\\hat u r_i + \\dot r_i + v)$
+        changes across $s$, and the kinked tendon presses on the backbone with
+        $\\tau_i (t_i^+ - t_i^-)$. Eq. 4.20 leaves this out; here the state after the
+        breakpoint is the one that keeps the wrench carried by the whole cross section,
+        backbone and tendons, $n + \\sum_i \\tau_i t_i$ and
+        $m + \\sum_i (R r_i) \\times \\tau_i t_i$, in balance with the point loads
+        (solved by a few Newton steps from eq. 4.20), so global equilibrium holds
+        exactly.
+        """
         rod = self.backbone
         num_bounds = rod.section_lengths.shape[0] - 1
         num_points = load.num_point_loads
@@ -344,14 +362,64 @@ class TendonRobot(AbstractRobotModel):
             moment = jnp.sum(
                 jnp.where(is_load[:, None], load.point_moments, 0.0), axis=0
             )
-        for j, i in enumerate(self.early):
+        ends_here = {
+            i: which == num_bounds + num_points + j for j, i in enumerate(self.early)
+        }
+        if self.tendon_model == "point_moment":
+            for i, here in ends_here.items():
+                _, L = self.termination_load(i, y, q)
+                moment = moment + jnp.where(here, L, 0.0)
+            # Eq. 4.20: n(σ+) = n(σ-) - F(σ), m(σ+) = m(σ-) - L(σ).
+            return y.at[12:15].add(-force).at[15:18].add(-moment)
+
+        section_ends = jnp.cumsum(rod.section_lengths)[:-1]
+        u_star_before = rod.section_curvatures[jnp.sum(s > section_ends)]
+        u_star_after = rod.section_curvatures[jnp.sum(s >= section_ends)]
+        tau_before, tau_after = [], []
+        for i in range(self.num_tendons):
+            if i in ends_here:
+                reaches = jnp.where(s <= self.ends[i], q[i], 0.0)
+                tau_before.append(reaches)
+                tau_after.append(jnp.where(ends_here[i], 0.0, reaches))
+            else:
+                tau_before.append(q[i])
+                tau_after.append(q[i])
+        tau_before, tau_after = jnp.stack(tau_before), jnp.stack(tau_after)
+        routes = self._route_samples(s)
+        total_before = self._section_wrench(y, tau_before, u_star_before, routes)
+        target = total_before - jnp.concatenate([force, moment])
+        # Start from eq. 4.20 with the termination loads of eq. 4.18–4.19.
+        x = y[12:18] - jnp.concatenate([force, moment])
+        for i, here in ends_here.items():
             F, L = self.termination_load(i, y, q)
-            here = which == num_bounds + num_points + j
-            if self.tendon_model == "coupled":
-                force = force + jnp.where(here, F, 0.0)
-            moment = moment + jnp.where(here, L, 0.0)
-        # Eq. 4.20: n(σ+) = n(σ-) - F(σ), m(σ+) = m(σ-) - L(σ).
-        return y.at[12:15].add(-force).at[15:18].add(-moment)
+            x = x - jnp.where(here, jnp.concatenate([F, L]), 0.0)
+
+        def balance(x):
+            after = y.at[12:18].set(x)
+            return self._section_wrench(after, tau_after, u_star_after, routes) - target
+
+        def newton(_, x):
+            return x - jnp.linalg.solve(jax.jacfwd(balance)(x), balance(x))
+
+        x = jax.lax.fori_loop(0, 4, newton, x)
+        return y.at[12:18].set(x)
+
+    def _section_wrench(self, y, tau, u_star, routes):
+        """$[n + \\sum_i \\tau_i t_i;\\ m + \\sum_i (R r_i) \\times \\tau_i t_i]$: the
+        wrench carried across a cross section by the backbone and the tendons together."""
+        rod = self.backbone
+        R = y[3:12].reshape(3, 3)
+        n, m = y[12:15], y[15:18]
+        u = (R.T @ m) / rod.bending_torsion_stiffness + u_star
+        v = jnp.asarray(_E3, y.dtype)
+        if rod.shear_extension:
+            v = v + (R.T @ n) / rod.shear_extension_stiffness
+        r, dr, _ = routes
+        pb = _cross(u[None, :], r) + dr + v[None, :]
+        pull = tau[:, None] * pb / jnp.sqrt(jnp.sum(pb * pb, axis=-1, keepdims=True))
+        return jnp.concatenate(
+            [n + R @ jnp.sum(pull, axis=0), m + R @ jnp.sum(_cross(r, pull), axis=0)]
+        )
 
     def residual(self, y_end, q, load):
         force, moment = load.tip_force, load.tip_moment
@@ -418,7 +486,7 @@ class TendonRobot(AbstractRobotModel):
         )
         return q * fraction, scaled
 
-    # --- actuation -------------------------------------------------------------------------
+    # --- actuation --------------------------------------------------------------------
 
     def check_actuation(self, q) -> None:
         """Raise `ValueError` unless `q` holds one finite, non-negative tension per
@@ -453,7 +521,7 @@ class TendonRobot(AbstractRobotModel):
         self.check_actuation(values)
         return jnp.asarray(values, dtype=jnp.result_type(float))
 
-    # --- outputs ---------------------------------------------------------------------------
+    # --- outputs ----------------------------------------------------------------------
 
     def internal_wrench(self, states):
         """Backbone internal force $n$ and moment $m$ (global frame) at the nodes."""
@@ -490,7 +558,9 @@ class TendonRobot(AbstractRobotModel):
         }
 
 
-def check_route(route: AbstractRoute, end: float, cross_section_radius=None, *, name="route"):
+def check_route(
+    route: AbstractRoute, end: float, cross_section_radius=None, *, name="route"
+):
     """Refuse a route that touches the backbone centroid (no moment arm) or leaves the
     cross section on $[0, \\text{end}]$. Raises `ValueError` naming the route and value."""
     lo, hi = route.radius_range(end)
@@ -506,7 +576,7 @@ def check_route(route: AbstractRoute, end: float, cross_section_radius=None, *, 
         )
 
 
-# --- robot files -------------------------------------------------------------------------------
+# --- robot files ----------------------------------------------------------------------
 
 
 def from_toml(data, source: str) -> TendonRobot:
@@ -523,7 +593,9 @@ def from_toml(data, source: str) -> TendonRobot:
     from .._schema import Key, RobotFileError, check_table, positive
 
     io.check_top_level(
-        data, ("backbone", "tendons", "cross_section_radius", "tendon_model", "base"), source
+        data,
+        ("backbone", "tendons", "cross_section_radius", "tendon_model", "base"),
+        source,
     )
     top = check_table(
         {k: v for k, v in data.items() if k in ("cross_section_radius", "tendon_model")},

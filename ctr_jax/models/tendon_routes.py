@@ -49,7 +49,17 @@ class AbstractRoute(eqx.Module):
         """(min, max) of $\\|r(s)\\|$ over $s \\in [0, \\text{end}]$ (concrete values)."""
 
     def describe(self) -> dict:
-        return {"route": type(self).__name__}
+        """A JSON-ready summary: the route kind (as in robot files) and its parameters."""
+        out = {"route": self.kind}
+        for name, value in vars(self).items():
+            if name != "second_derivatives":
+                out[name] = np.asarray(value).tolist()
+        return out
+
+    @property
+    @abc.abstractmethod
+    def kind(self) -> str:
+        """The route's name in robot files."""
 
 
 class StraightRoute(AbstractRoute):
@@ -62,6 +72,10 @@ class StraightRoute(AbstractRoute):
     """
 
     offset: Float[Array, "2"]
+
+    @property
+    def kind(self) -> str:
+        return "straight"
 
     def __init__(self, offset: ArrayLike):
         offset = _as_float(offset)
@@ -97,6 +111,10 @@ class HelicalRoute(AbstractRoute):
     turns_per_length: Float[Array, ""]
     phase: Float[Array, ""]
 
+    @property
+    def kind(self) -> str:
+        return "helical"
+
     def __init__(self, radius, turns_per_length, phase=0.0):
         self.radius = _as_float(radius)
         self.turns_per_length = _as_float(turns_per_length)
@@ -130,6 +148,10 @@ class PolynomialAngleRoute(AbstractRoute):
 
     radius: Float[Array, ""]
     coefficients: Float[Array, " degree+1"]
+
+    @property
+    def kind(self) -> str:
+        return "polynomial_angle"
 
     def __init__(self, radius, coefficients):
         self.radius = _as_float(radius)
@@ -186,6 +208,10 @@ class TabulatedRoute(AbstractRoute):
     arc_lengths: Float[Array, " samples"]
     offsets: Float[Array, "samples 2"]
     second_derivatives: Float[Array, "samples 2"]
+
+    @property
+    def kind(self) -> str:
+        return "tabulated"
 
     def __init__(self, arc_lengths: ArrayLike, offsets: ArrayLike):
         s = _as_float(arc_lengths)
