@@ -41,6 +41,7 @@ from ._core.sensitivity import (
     unpack_parameters,
 )
 from ._core.shooting import Newton, implicit_unknowns, shoot
+from ._lie import hat
 from ._load import Load
 
 Method = Literal["propagation", "autodiff", "ivp_fd", "bvp_fd"]
@@ -104,8 +105,11 @@ class Jacobians(eqx.Module):
     method: str = eqx.field(static=True, default="propagation")
 
 
-def _default_step(scheme, dtype):
-    eps = float(jnp.finfo(dtype).eps)
+def _default_step(scheme, dtype, noise=0.0):
+    """$\\sqrt{\\epsilon}$ (forward) or $\\epsilon^{1/3}$ (central), with $\\epsilon$ the
+    relative noise of what is differenced: round-off, or the Newton tolerance for
+    BVP finite differences (each perturbed BVP is solved only to that tolerance)."""
+    eps = max(float(jnp.finfo(dtype).eps), noise)
     return eps**0.5 if scheme == "forward" else eps ** (1.0 / 3.0)
 
 
@@ -142,10 +146,13 @@ def _bcast(h, a):
 
 def _perturbed(fn, x, step, scheme):
     """`fn` at every perturbed `x` (one batch: $x + h_i e_i$, and for central
-    differences also $x - h_i e_i$)."""
+    differences also $x - h_i e_i$), vectorised with `jax.vmap` or, for a scheme
+    ending in `"-sequential"`, one after the other (`jax.lax.map`)."""
     h = _steps(x, step)
     E = jnp.diag(h)
-    X = x + E if scheme == "forward" else jnp.concatenate([x + E, x - E])
+    X = x[None] + E if scheme.startswith("forward") else jnp.concatenate([x[None] + E, x[None] - E])
+    if scheme.endswith("-sequential"):
+        return h, jax.lax.map(fn, X)
     return h, jax.vmap(fn)(X)
 
 
@@ -155,7 +162,7 @@ def _quotients(base, values, h, scheme):
     n = h.shape[0]
 
     def one(b, v):
-        if scheme == "forward":
+        if scheme.startswith("forward"):
             d = (v - b[None]) / _bcast(h, v)
         else:
             d = (v[:n] - v[n:]) / (2.0 * _bcast(h, v[:n]))
@@ -180,8 +187,11 @@ def _ivp_fd(model, q, load, unknowns, integrator, along, step, scheme):
     y_end, _, ys = base
     V, B, Vn = _quotients(base, values, h, scheme)
     V_tip = eliminate_unknowns(V, B, n_t)
-    return y_end, V_tip, (ys if along else None), (
-        eliminate_unknowns(Vn, B, n_t) if along else None
+    return (
+        y_end,
+        V_tip,
+        (ys if along else None),
+        (eliminate_unknowns(Vn, B, n_t) if along else None),
     )
 
 
@@ -328,6 +338,7 @@ def jacobians(
     wrench_arc_lengths=None,
     fd_step: float | None = None,
     fd_scheme: Literal["forward", "central"] = "forward",
+    fd_batched: bool = True,
     shooting: Literal["default", "propagation"] = "default",
 ) -> Jacobians:
     """Solve a configuration and compute its Jacobian and compliance matrices (§5.1).
@@ -353,10 +364,13 @@ def jacobians(
       `point_spatial_compliance` also reports the tip's compliance to a wrench applied
       there (the model must support point loads, as [`ctr_jax.Rod`][] does). Changing
       their number recompiles.
-    - `fd_step`: relative finite-difference step, $\Delta x_i = $ `fd_step`
-      $\cdot \max(|x_i|, 1)$ (SI units); default $\sqrt{\epsilon}$ for forward and
-      $\epsilon^{1/3}$ for central differences.
+    - `fd_step`: relative finite-difference step, $\\Delta x_i = $ `fd_step`
+      $\\cdot \\max(|x_i|, 1)$ (SI units); default $\\sqrt{\\epsilon}$ for forward and
+      $\\epsilon^{1/3}$ for central differences, with $\\epsilon$ the machine epsilon
+      (IVP) or the Newton tolerance (BVP).
     - `fd_scheme`: `"forward"` (the dissertation's, $n + 1$ evaluations) or `"central"`.
+    - `fd_batched`: evaluate the perturbed problems as one `jax.vmap` batch (default) or
+      one after the other (`jax.lax.map`, as a plain loop would).
     - `shooting`: `"default"` (the core's damped Newton with continuation) or
       `"propagation"` (Newton with $B_u$ from derivative propagation, no continuation;
       see `ctr_jax._core.sensitivity.shoot_propagated`).
@@ -378,10 +392,16 @@ def jacobians(
         load = with_probe_loads(load, wrench_arc_lengths)
     if guess is None:
         guess = model.initial_guess(q, load)
-    step = fd_step if fd_step is not None else _default_step(fd_scheme, q.dtype)
+    noise = newton.tolerance(q.dtype) if method == "bvp_fd" else 0.0
+    step = fd_step if fd_step is not None else _default_step(fd_scheme, q.dtype, noise)
     solved = _solve_stage(model, q, load, guess, integrator, newton, shooting)
+    if method in ("propagation", "autodiff"):
+        step, fd_scheme = None, None  # not used: keep them out of the compilation key
+    else:
+        step = float(step)
+        fd_scheme = fd_scheme if fd_batched else fd_scheme + "-sequential"
     return _derivative_stage(
-        model, q, load, solved, integrator, newton, method, along, float(step), fd_scheme
+        model, q, load, solved, integrator, newton, method, along, step, fd_scheme
     )
 
 
@@ -414,8 +434,6 @@ def work_conjugate_compliance(
     the configuration (a constant spatial moment does no conservative work under finite
     rotations). `tip_frame_compliance` is the same matrix in tip-frame components.
     """
-    from ._lie import hat
-
     eye = jnp.eye(3, dtype=spatial_compliance.dtype)
     zero = jnp.zeros((3, 3), spatial_compliance.dtype)
     T = jnp.block([[eye, -hat(position)], [zero, eye]])

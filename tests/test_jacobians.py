@@ -5,6 +5,8 @@ jitted stages are reused across tests (module-scoped fixtures).
 """
 
 import json
+import os
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -23,6 +25,7 @@ from ctr_jax.jacobians import (
 )
 
 INTEGRATOR = ctr.FixedStep(steps_per_segment=16)
+ROOT = Path(__file__).resolve().parents[1]
 
 
 class InsertedRod(ctr.AbstractRobotModel):
@@ -68,7 +71,11 @@ class InsertedRod(ctr.AbstractRobotModel):
         c, s = jnp.cos(q[0]), jnp.sin(q[0])
         zero, one = jnp.zeros_like(c), jnp.ones_like(c)
         R0 = jnp.stack(
-            [jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]), jnp.stack([zero, zero, one])]
+            [
+                jnp.stack([c, -s, zero]),
+                jnp.stack([s, c, zero]),
+                jnp.stack([zero, zero, one]),
+            ]
         )
         return jnp.concatenate([jnp.zeros(3), R0.reshape(9), unknowns])
 
@@ -111,7 +118,9 @@ def _inserted_rod(stop=jnp.inf):
 
 Q = jnp.array([0.3, -0.04, 6.0])
 ACT_LOAD = ctr.Load(tip_force=(0.15, -0.2, 0.1), tip_moment=(0.01, 0.0, -0.005))
-ROD = ctr.Rod.from_material(0.3, 2e-3, 60e9, shear_modulus=23e9, sections=[(0.3, (5.0, 1.0, 0.0))])
+ROD = ctr.Rod.from_material(
+    0.3, 2e-3, 60e9, shear_modulus=23e9, sections=[(0.3, (5.0, 1.0, 0.0))]
+)
 # One point load (two segments); the second load has the same structure and only dead
 # forces (conservative), for the symmetry tests.
 ROD_LOAD = ctr.Load(
@@ -122,7 +131,9 @@ ROD_LOAD = ctr.Load(
     point_moments=((0.005, 0.0, 0.0),),
 )
 ROD_DEAD = ctr.Load(
-    tip_force=(0.2, -0.1, 0.15), point_arc_lengths=(0.12,), point_forces=((0.0, 0.1, -0.05),)
+    tip_force=(0.2, -0.1, 0.15),
+    point_arc_lengths=(0.12,),
+    point_forces=((0.0, 0.1, -0.05),),
 )
 
 
@@ -130,7 +141,13 @@ def _all_methods(model, q, load):
     out = {}
     for method in ("propagation", "autodiff", "ivp_fd", "bvp_fd"):
         res = jacobians(
-            model, q, load, method=method, along=True, integrator=INTEGRATOR, fd_scheme="central"
+            model,
+            q,
+            load,
+            method=method,
+            along=True,
+            integrator=INTEGRATOR,
+            fd_scheme="central",
         )
         assert bool(res.converged), f"{method}: solve did not converge"
         out[method] = res
@@ -172,7 +189,9 @@ def _check_agreement(results, fields):
         if a.size == 0:
             continue
         err_ad = _rel(getattr(results["autodiff"], name), a)
-        assert err_ad < 1e-11, f"{name}: autodiff vs derivative propagation, rel. {err_ad:.2e}"
+        assert err_ad < 1e-11, (
+            f"{name}: autodiff vs derivative propagation, rel. {err_ad:.2e}"
+        )
         for fd in ("ivp_fd", "bvp_fd"):
             err = _rel(getattr(results[fd], name), a)
             assert err < 1e-5, f"{name}: {fd} vs derivative propagation, rel. {err:.2e}"
@@ -201,7 +220,14 @@ def test_jacobian_predicts_actuation_step(actuated):
     model, ref = _inserted_rod(), actuated["propagation"]
     dq = jnp.array([2e-4, 1e-5, 3e-3])
     for sign in (1.0, -1.0):
-        res = jacobians(model, Q + sign * dq, ACT_LOAD, integrator=INTEGRATOR, guess=ref.unknowns)
+        res = jacobians(
+            model,
+            Q + sign * dq,
+            ACT_LOAD,
+            along=True,
+            integrator=INTEGRATOR,
+            guess=ref.unknowns,
+        )
         twist = _spatial_change(_tip_pose(res), _tip_pose(ref))
         predicted = ref.spatial_jacobian @ (sign * dq)
         err = np.linalg.norm(twist - predicted) / np.linalg.norm(predicted)
@@ -212,7 +238,7 @@ def test_compliance_predicts_wrench_step(actuated):
     model, ref = _inserted_rod(), actuated["propagation"]
     dw = jnp.array([1e-3, -2e-3, 1e-3, 1e-4, 5e-5, -1e-4])
     load = ACT_LOAD.with_tip_wrench(ACT_LOAD.tip_wrench + dw)
-    res = jacobians(model, Q, load, integrator=INTEGRATOR, guess=ref.unknowns)
+    res = jacobians(model, Q, load, along=True, integrator=INTEGRATOR, guess=ref.unknowns)
     twist = _spatial_change(_tip_pose(res), _tip_pose(ref))
     predicted = ref.spatial_compliance @ dw
     err = np.linalg.norm(twist - predicted) / np.linalg.norm(predicted)
@@ -228,7 +254,12 @@ def test_moving_breakpoint_columns_at_fixed_arc_length(actuated):
     e_beta = jnp.array([0.0, h, 0.0])
     sols = {
         sign: jacobians(
-            _inserted_rod(), Q + sign * e_beta, ACT_LOAD, integrator=INTEGRATOR, guess=ref.unknowns
+            _inserted_rod(),
+            Q + sign * e_beta,
+            ACT_LOAD,
+            along=True,
+            integrator=INTEGRATOR,
+            guess=ref.unknowns,
         )
         for sign in (1.0, -1.0)
     }
@@ -244,7 +275,12 @@ def test_moving_breakpoint_columns_at_fixed_arc_length(actuated):
     assert abs(s1 - float(ref.s[npseg])) < 1e-15
     # (node, finite-difference signs): interior nodes centrally; the moving breakpoint
     # from each side (s1 moves right for +h: the fixed point s1 then lies in segment 0).
-    cases = [(5, (1.0, -1.0)), (npseg + 9, (1.0, -1.0)), (npseg - 1, (1.0, 0.0)), (npseg, (0.0, -1.0))]
+    cases = [
+        (5, (1.0, -1.0)),
+        (npseg + 9, (1.0, -1.0)),
+        (npseg - 1, (1.0, 0.0)),
+        (npseg, (0.0, -1.0)),
+    ]
     for node, (a, b) in cases:
         s_fixed = ref.s[node]
         g = {
@@ -258,7 +294,10 @@ def test_moving_breakpoint_columns_at_fixed_arc_length(actuated):
         err = np.max(np.abs(fd - column)) / np.max(np.abs(column))
         assert err < 1e-4, f"∂g/∂β at fixed s = {float(s_fixed):.4f}: rel. error {err:.2e}"
     # The dissertation's transition: E⁺ − E⁻ = Ad_g (ξ⁻ − ξ⁺) ∂s₁/∂β, with ∂s₁/∂β = 1.
-    jump = ref.spatial_jacobian_along[npseg, :, 1] - ref.spatial_jacobian_along[npseg - 1, :, 1]
+    jump = (
+        ref.spatial_jacobian_along[npseg, :, 1]
+        - ref.spatial_jacobian_along[npseg - 1, :, 1]
+    )
     g1 = make_transform(ref.rotation[npseg], ref.position[npseg])
     xi_jump = jnp.array([0.0, 0.0, 0.0, -Q[2], 0.0, 0.0])  # ξ⁻ − ξ⁺: u* jumps by κ e_x
     expected = ctr.lie.adjoint(g1) @ xi_jump
@@ -266,8 +305,9 @@ def test_moving_breakpoint_columns_at_fixed_arc_length(actuated):
 
 
 def test_tip_jacobian_moving_tip(actuated):
-    """At the moving tip the total derivative includes the tip's own motion: the fixed-s
-    column at the last node plus $\\mathrm{Ad}_g \\xi(\\ell)\\, \\partial\\ell/\\partial\\beta$."""
+    """At the moving tip the total derivative includes the tip's own motion: the
+    fixed-s column at the last node plus
+    $\\mathrm{Ad}_g \\xi(\\ell)\\, \\partial\\ell/\\partial\\beta$."""
     ref = actuated["propagation"]
     g = _tip_pose(ref)
     R = ref.tip_rotation
@@ -275,7 +315,8 @@ def test_tip_jacobian_moving_tip(actuated):
     u = m_body / _inserted_rod().bending_torsion_stiffness + jnp.array([Q[2], 0.0, 0.0])
     xi = jnp.concatenate([jnp.array([0.0, 0.0, 1.0]), u])
     total = ref.spatial_jacobian_along[-1, :, 1] + ctr.lie.adjoint(g) @ xi
-    assert np.allclose(ref.spatial_jacobian[:, 1], total, rtol=1e-9, atol=1e-12)
+    # (u from the applied moment, equal to m(ℓ) up to the shooting tolerance)
+    assert np.allclose(ref.spatial_jacobian[:, 1], total, rtol=1e-6, atol=1e-9)
 
 
 def test_shooting_with_propagated_jacobian(actuated):
@@ -304,13 +345,15 @@ def test_rod_compliance_predicts_point_and_tip_wrench(rod):
     point = eqx.tree_at(
         lambda ld: (ld.point_forces, ld.point_moments),
         ROD_LOAD,
-        (ROD_LOAD.point_forces + dw[:3], ROD_LOAD.point_moments + dw[3:]),
+        (ROD_LOAD.point_forces + dw[None, :3], ROD_LOAD.point_moments + dw[None, 3:]),
     )
     for load, C, what in (
         (tip, ref.spatial_compliance, "tip"),
         (point, ref.point_spatial_compliance[0], "point"),
     ):
-        res = jacobians(ROD, None, load, integrator=INTEGRATOR, guess=ref.unknowns)
+        res = jacobians(
+            ROD, None, load, along=True, integrator=INTEGRATOR, guess=ref.unknowns
+        )
         twist = _spatial_change(_tip_pose(res), _tip_pose(ref))
         predicted = C @ dw
         err = np.linalg.norm(twist - predicted) / np.linalg.norm(predicted)
@@ -322,44 +365,49 @@ def rod_dead():
     return jacobians(ROD, None, ROD_DEAD, along=True, integrator=INTEGRATOR)
 
 
-def test_compliance_symmetric_for_conservative_loads(rod_dead):
+def test_compliance_symmetric_for_conservative_loads(rod_dead, rod):
     """Dead forces, no applied moments: $[\\delta p; \\omega]$ per $[F; L]$ is the inverse
-    Hessian of the potential energy, so symmetric (Maxwell–Betti)."""
+    Hessian of the potential energy, so symmetric (Maxwell–Betti). Runge–Kutta
+    shooting is not a variational discretisation: symmetric to truncation error."""
+    tol = 1e-6  # RK4, 16 steps per segment: the asymmetry is ~5e-8
     res = rod_dead
     C = work_conjugate_compliance(res.spatial_compliance, res.tip_position)
-    assert _rel(C, C.T) < 1e-10, "tip compliance in work-conjugate coordinates"
-    assert _rel(res.tip_frame_compliance, res.tip_frame_compliance.T) < 1e-10
+    assert _rel(C, C.T) < tol, "tip compliance in work-conjugate coordinates"
+    assert _rel(res.tip_frame_compliance, res.tip_frame_compliance.T) < tol
     # Reciprocity between the point load at s_j and the tip.
     node = int(np.argmin(np.abs(np.asarray(res.s) - 0.12)))
-    tip_per_point = work_conjugate_compliance(res.point_spatial_compliance[0], res.tip_position)
+    tip_per_point = work_conjugate_compliance(
+        res.point_spatial_compliance[0], res.tip_position
+    )
     point_per_tip = work_conjugate_compliance(
         res.spatial_compliance_along[node], res.position[node]
     )
-    assert _rel(tip_per_point, point_per_tip.T) < 1e-10, "reciprocity tip ↔ point load"
+    assert _rel(tip_per_point, point_per_tip.T) < tol, "reciprocity tip ↔ point load"
     # A general applied moment breaks the symmetry (a check that the test can fail).
-    C_moment = work_conjugate_compliance(
-        jacobians(ROD, None, ROD_LOAD, integrator=INTEGRATOR).spatial_compliance,
-        res.tip_position,
-    )
-    assert _rel(C_moment, C_moment.T) > 1e-6
+    general = rod["propagation"]
+    C_moment = work_conjugate_compliance(general.spatial_compliance, general.tip_position)
+    asym = _rel(C_moment, C_moment.T)
+    assert asym > 1e-3, f"applied moments: asymmetry {asym:.1e}"
 
 
 def test_probe_wrench_arc_length(rod_dead):
     """`wrench_arc_lengths` adds a zero point load: its compliance column block is the
     transpose of the along-s tip compliance there (reciprocity)."""
     load = ctr.Load(tip_force=(0.2, -0.1, 0.15))
-    res = jacobians(ROD, None, load, along=True, integrator=INTEGRATOR, wrench_arc_lengths=[0.2])
+    res = jacobians(
+        ROD, None, load, along=True, integrator=INTEGRATOR, wrench_arc_lengths=[0.2]
+    )
     assert res.point_spatial_compliance.shape == (1, 6, 6)
     node = int(np.argmin(np.abs(np.asarray(res.s) - 0.2)))
     a = work_conjugate_compliance(res.point_spatial_compliance[0], res.tip_position)
     b = work_conjugate_compliance(res.spatial_compliance_along[node], res.position[node])
-    assert _rel(a, b.T) < 1e-10
+    assert _rel(a, b.T) < 1e-6, "reciprocity tip ↔ probe wrench"
 
 
 def test_body_versions(rod):
     ref = rod["propagation"]
     g = _tip_pose(ref)
-    Ad_inv = ctr.lie.adjoint(jnp.linalg.inv(g))
+    Ad_inv = ctr.lie.adjoint(ctr.lie.inverse_transform(g))
     assert np.allclose(ref.body_compliance, Ad_inv @ ref.spatial_compliance, atol=1e-14)
     block = jax.scipy.linalg.block_diag(ref.tip_rotation, ref.tip_rotation)
     assert np.allclose(ref.tip_frame_compliance, ref.body_compliance @ block, atol=1e-14)
@@ -380,3 +428,54 @@ def test_jacobian_json(actuated):
 def test_invalid_method():
     with pytest.raises(ValueError, match="method"):
         jacobians(ROD, method="magic")
+
+
+# --- the dissertation's robots (slow to compile: opt in) ------------------------------
+
+SLOW = pytest.mark.skipif(
+    not os.environ.get("CTR_JAX_SLOW_TESTS"),
+    reason="compiles the concentric-tube and tendon models (minutes); "
+    "set CTR_JAX_SLOW_TESTS=1",
+)
+
+
+def _robot_case(name):
+    from ctr_jax.io import load_robot
+
+    model = load_robot(ROOT / "robots" / name)
+    if name == "table5_1.toml":
+        q = jnp.array([0.4, -0.3, 0.8, -0.1, -0.06, -0.02])
+        load = ctr.Load(tip_force=(0.0, -0.4, 0.0))
+    else:
+        q = jnp.array([0.0, 1.5, 0.0, 0.0, 2.0, 0.0])
+        load = ctr.Load(tip_force=(0.0, 0.05, 0.0))
+    return model, q, load
+
+
+@SLOW
+@pytest.mark.parametrize("name", ["table5_1.toml", "tendon_prototype.toml"])
+def test_methods_agree_dissertation_robots(name):
+    model, q, load = _robot_case(name)
+    integrator = ctr.FixedStep(steps_per_segment=8)
+    res = {
+        m: jacobians(model, q, load, method=m, along=True, integrator=integrator)
+        for m in ("propagation", "autodiff", "ivp_fd")
+    }
+    for m, r in res.items():
+        assert bool(r.converged), f"{name}: {m} did not converge"
+    ref = res["propagation"]
+    for field in ("spatial_jacobian", "spatial_compliance", "spatial_jacobian_along"):
+        a = getattr(ref, field)
+        err = _rel(getattr(res["autodiff"], field), a)
+        assert err < 1e-10, f"{name} {field}: autodiff vs propagation rel. {err:.1e}"
+        err = _rel(getattr(res["ivp_fd"], field), a)
+        assert err < 1e-4, f"{name} {field}: IVP-FD vs propagation rel. {err:.1e}"
+    # J predicts a small actuation step.
+    dq = 1e-4 * jnp.ones_like(q)
+    step = jacobians(
+        model, q + dq, load, along=True, integrator=integrator, guess=ref.unknowns
+    )
+    twist = _spatial_change(_tip_pose(step), _tip_pose(ref))
+    predicted = ref.spatial_jacobian @ dq
+    err = np.linalg.norm(twist - predicted) / np.linalg.norm(predicted)
+    assert err < 1e-2, f"{name}: tip twist for an actuation step, rel. error {err:.1e}"
