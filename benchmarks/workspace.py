@@ -24,7 +24,6 @@ import time
 import numpy as np
 
 
-
 def build():
     import jax.numpy as jnp
 
@@ -80,7 +79,7 @@ def jax_tips(actuations):
     return np.asarray(sol.tip_position), np.asarray(sol.converged)
 
 
-# --- the SciPy loop ----------------------------------------------------------------------------
+# --- the SciPy loop -----------------------------------------------------------------------
 
 
 def scipy_solver(rtol, atol):
@@ -186,23 +185,32 @@ def main():
               f"(compile {r['compile_s']:.1f} s)   {ratio:.2f}x one device")
 
     print(f"\nSciPy loop (solve_ivp RK45 + root hybr), {args.scipy_samples} samples")
-    ref_rate, ref_tips, ref_ok = scipy_throughput(q, 1e-12, 1e-14)
-    rate, tips, ok = scipy_throughput(q, 1e-8, 1e-10)
+    ref_rate, ref_tips, _ = scipy_throughput(q, 1e-12, 1e-14)
     j_tips, j_ok = jax_tips(q)
-    err_scipy = np.max(np.linalg.norm(tips - ref_tips, axis=1))
     err_jax = np.max(np.linalg.norm(j_tips - ref_tips, axis=1))
-    print(f"  rtol 1e-8:  {rate:9.1f} samples/s  tip error {err_scipy:.1e} m "
-          f"(converged {ok.mean():.0%})")
-    print(f"  rtol 1e-12: {ref_rate:9.1f} samples/s  (the reference)")
-    print(f"  JAX, 32 RK4 steps: tip error {err_jax:.1e} m vs the same reference "
+    print(f"  reference rtol 1e-12: {ref_rate:7.1f} samples/s")
+    print(f"  JAX (32 RK4 steps): tip error {err_jax:.1e} m against it "
           f"(converged {j_ok.mean():.0%})")
+    matched = None
+    for rtol in (1e-5, 1e-6, 1e-7, 1e-8):
+        rate, tips, ok = scipy_throughput(q, rtol, rtol * 1e-2)
+        err = np.max(np.linalg.norm(tips - ref_tips, axis=1))
+        print(f"  rtol {rtol:.0e}: {rate:7.1f} samples/s  tip error {err:.1e} m "
+              f"(converged {ok.mean():.0%})")
+        if matched is None and err <= err_jax:
+            matched = (rtol, rate, err)
+    if matched is None:
+        matched = (rtol, rate, err)
+    rtol, rate, _ = matched
+    print(f"  same accuracy: SciPy at rtol {rtol:.0e} (the loosest at least as accurate "
+          "as JAX)")
 
     best_one = max(r["samples_per_s"] for r in one.values())
     best_two = max((r["samples_per_s"] for r in two.values()), default=float("nan"))
     print("\nratios (same run):")
-    print(f"  JAX 1 device / SciPy rtol 1e-8:  {best_one / rate:8.0f}x")
-    print(f"  JAX 2 devices / SciPy rtol 1e-8: {best_two / rate:8.0f}x")
-    print(f"  JAX 2 devices / 1 device:        {best_two / best_one:8.2f}x")
+    print(f"  JAX 1 device / SciPy (same accuracy):  {best_one / rate:8.0f}x")
+    print(f"  JAX 2 devices / SciPy (same accuracy): {best_two / rate:8.0f}x")
+    print(f"  JAX 2 devices / 1 device:              {best_two / best_one:8.2f}x")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,5 @@
-"""The robot of `ctr-jax demo`: the Table 5.1 concentric-tube robot when this version
-ships it, otherwise a rod actuated by the bending moment at its tip."""
-
-import importlib.resources
+"""The built-in robot of the workspace demo: a rod actuated by the bending moment at its
+tip (the Table 5.1 concentric-tube robot is run by passing its robot file)."""
 
 import jax.numpy as jnp
 from jaxtyping import Array, Float
@@ -9,8 +7,6 @@ from jaxtyping import Array, Float
 from ._core.problem import AbstractRobotModel
 from ._load import Load
 from .models.rod import Rod
-
-TABLE_5_1 = "table5_1.toml"
 
 
 class TipMomentRod(AbstractRobotModel):
@@ -75,19 +71,8 @@ class TipMomentRod(AbstractRobotModel):
 
 
 def demo_robot():
-    """`(model, load, samples, title)` for the demo."""
-    path = importlib.resources.files("ctr_jax").joinpath("robots", TABLE_5_1)
-    if path.is_file():
-        from .io import load_robot
-
-        try:
-            with importlib.resources.as_file(path) as file:
-                model = load_robot(file)
-            model.actuation_bounds()
-        except (NotImplementedError, ValueError):
-            pass
-        else:
-            return model, Load(), 2000, "Table 5.1 concentric-tube robot"
+    """`(model, load, samples, title)` of the built-in demo robot: a nitinol rod actuated
+    by its tip moment, under its own weight."""
     rod = Rod.from_material(0.3, 1.0e-3, 60e9, shear_modulus=23.1e9)
     EI = float(rod.bending_torsion_stiffness[0])
     model = TipMomentRod(rod, jnp.asarray(1.5 * EI / 0.3))

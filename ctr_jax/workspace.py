@@ -20,12 +20,16 @@ the ordered-β set, which is not a box). User `bounds` must lie inside the model
 does not admit (`is_admissible`) are skipped, the stream continuing until the requested
 count is reached (a grid keeps only its admissible points). Every sample is admissible.
 
-**How they are solved.** In chunks of `chunk_size` samples by one jitted, vmapped call
-of [`ctr_jax.solve`][] that is compiled once (the last chunk is padded). Each chunk is
-split over all JAX devices along the batch axis (`jax.sharding.NamedSharding` over a 1-D
-mesh, `jax.shard_map`; the chunk is a multiple of the device count), so each device runs
-its own Newton iterations. Samples that do not converge are kept with
-`converged = False`, NaN tip pose and their residual; they are never dropped.
+**How they are solved.** In chunks of `chunk_size` samples by a jitted, vmapped call
+of [`ctr_jax.solve`][] compiled once (the last chunk is padded). Each chunk is split
+over all JAX devices along the batch axis (`jax.sharding.NamedSharding` over a 1-D
+mesh, `jax.shard_map`; the batch is padded to a multiple of the device count), so each
+device runs its own Newton iterations. Under `vmap` a batch iterates until its slowest
+sample is done, so by default a first pass runs Newton from the guess alone and only
+the failures are re-solved, batched together, with continuation (a second compiled
+call, made only when something fails; the results are those of a single pass).
+Samples that still do not converge are kept with `converged = False`, NaN tip pose and
+their residual; they are never dropped.
 
 **Several devices.**
 
@@ -83,6 +87,7 @@ from ._core.problem import AbstractRobotModel
 from ._core.shooting import Newton
 from ._core.solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON, solve
 from ._load import Load
+from ._workspace_cli import add_workspace_parser, cmd_workspace
 from ._workspace_sequences import SCHEMES, UnitSequence, grid
 
 FORMAT_VERSION = 1
@@ -229,7 +234,8 @@ def resolve_bounds(model: AbstractRobotModel, bounds=None):
     for i in range(n):
         if lo[i] > hi[i]:
             raise ValueError(
-                f"bounds: actuator {i}: lower bound {lo[i]:g} is above upper bound {hi[i]:g}"
+                f"bounds: actuator {i}: lower bound {lo[i]:g} is above upper bound "
+                f"{hi[i]:g}"
             )
         if lo[i] < lo_m[i] - tol[i] or hi[i] > hi_m[i] + tol[i]:
             raise ValueError(
@@ -376,35 +382,57 @@ def _to_host(x) -> np.ndarray:
     return np.asarray(x)
 
 
+_RESULT_FIELDS = _FIELDS[2:]  # what a solve fills in
+
+
+def _first_pass_newton(newton: Newton) -> Newton | None:
+    """Newton from the guess only (no continuation), or None when `newton` has none."""
+    if not newton.continuation:
+        return None
+    return Newton(tol=newton.tol, max_steps=newton.max_steps,
+                  max_backtracks=newton.max_backtracks, continuation=False,
+                  max_total_steps=newton.max_steps)
+
+
+# Per-device batch limit on several CPU devices: larger batches have been seen to hang
+# XLA:CPU (jax 0.10, 2 host devices, 1024 samples per device; 768 ran).
+_CPU_MULTI_DEVICE_BATCH = 512
+
+
 class _ChunkSolver:
-    """Dispatches chunks (asynchronously) and collects them as NumPy dicts."""
+    """Solves padded batches of actuations, sharded over `mesh`."""
 
-    def __init__(self, model, load, integrator, newton, mesh, chunk_size, actuations):
-        self.model, self.load = model, load
-        self.integrator, self.newton, self.mesh = integrator, newton, mesh
-        self.chunk_size, self.actuations = chunk_size, actuations
+    def __init__(self, model, load, integrator, mesh):
+        self.model, self.load, self.integrator, self.mesh = model, load, integrator, mesh
         self.sharding = NamedSharding(mesh, PartitionSpec(_BATCH))
+        devices = mesh.devices.size
+        on_cpu = mesh.devices.flat[0].platform == "cpu"
+        self.max_batch = (devices * _CPU_MULTI_DEVICE_BATCH if on_cpu and devices > 1
+                          else None)
 
-    def dispatch(self, k: int):
-        start = k * self.chunk_size
-        stop = min(start + self.chunk_size, self.actuations.shape[0])
-        q = self.actuations[start:stop]
-        pad = self.chunk_size - q.shape[0]
-        if pad:  # repeat the last sample: a real problem, so padding never fails oddly
-            q = np.concatenate([q, np.repeat(q[-1:], pad, axis=0)])
-        q = q.astype(jnp.result_type(float))
+    def dispatch(self, q: np.ndarray, size: int, newton: Newton):
+        """Start solving the rows of `q` (padded to `size` by repeating the last row, a
+        real problem, so padding never fails oddly); returns a handle for `collect`."""
+        n = q.shape[0]
+        if self.max_batch is not None and size > self.max_batch:
+            pieces = [q[i: i + self.max_batch] for i in range(0, n, self.max_batch)]
+            return n, [self._call(p, self.max_batch, newton) for p in pieces]
+        return n, [self._call(q, size, newton)]
+
+    def _call(self, q, size, newton):
+        n = q.shape[0]
+        if size > n:
+            q = np.concatenate([q, np.repeat(q[-1:], size - n, axis=0)])
+        q = np.ascontiguousarray(q, dtype=jnp.result_type(float))
         q_global = jax.make_array_from_callback(q.shape, self.sharding, lambda idx: q[idx])
-        out = _solve_chunk(self.model, q_global, self.load, self.integrator, self.newton,
-                           self.mesh)
-        return start, stop, out
+        return _solve_chunk(self.model, q_global, self.load, self.integrator, newton,
+                            self.mesh)
 
-    def collect(self, pending) -> dict[str, np.ndarray]:
-        start, stop, out = pending
-        n = stop - start
-        tip, rot, ok, res, its, last = (_to_host(x)[:n] for x in out)
+    def collect(self, handle) -> dict[str, np.ndarray]:
+        n, outs = handle
+        fields = [np.concatenate([_to_host(out[i]) for out in outs])[:n] for i in range(6)]
+        tip, rot, ok, res, its, last = (np.array(x) for x in fields)
         return {
-            "index": np.arange(start, stop, dtype=np.int64),
-            "actuation": np.asarray(self.actuations[start:stop], dtype=float),
             "tip_position": tip,
             "tip_rotation": rot,
             "converged": ok.astype(bool),
@@ -412,6 +440,80 @@ class _ChunkSolver:
             "iterations": its.astype(np.int64),
             "last_iterate_tip_position": last,
         }
+
+
+class _Run:
+    """The chunk loop: a first pass over each chunk (Newton from the guess only), then
+    the failures of several chunks re-solved together with the full settings
+    (continuation), so that a few hard samples do not hold back whole chunks. A chunk is
+    final, and written, once its failures are retried."""
+
+    def __init__(self, solver, actuations, chunk, newton, two_pass, num_devices, write,
+                 bar):
+        self.solver, self.actuations, self.chunk = solver, actuations, chunk
+        self.newton = newton
+        self.first = _first_pass_newton(newton) if two_pass else None
+        # Batches are padded to a multiple of the device count. Small chunks retry at
+        # their own size (one shape less to compile), large ones a quarter of it.
+        self.batch = num_devices * math.ceil(chunk / num_devices)
+        self.retry_size = (self.batch if chunk <= 256 else
+                           num_devices * math.ceil(chunk / 4 / num_devices))
+        self.write, self.bar = write, bar
+        self.held: dict[int, dict[str, np.ndarray]] = {}  # chunks awaiting retries
+        self.waiting: dict[int, int] = {}
+        self.queue: list[tuple[int, int]] = []  # (chunk, row) to retry
+        self.solved = 0
+
+    def chunk_actuations(self, k):
+        start = k * self.chunk
+        stop = min(start + self.chunk, self.actuations.shape[0])
+        return start, stop, self.actuations[start:stop]
+
+    def dispatch(self, k):
+        _, _, q = self.chunk_actuations(k)
+        return self.solver.dispatch(q, self.batch, self.first or self.newton)
+
+    def run(self, todo: list[int]) -> None:
+        # One chunk in flight at a time: dispatching the next one before collecting
+        # this one would hide only the file writes (milliseconds), and several programs
+        # competing for XLA's CPU thread pool is a pattern with known hangs.
+        for k in todo:
+            start, stop, q = self.chunk_actuations(k)
+            data = {"index": np.arange(start, stop, dtype=np.int64),
+                    "actuation": np.array(q, dtype=float)}
+            data.update(self.solver.collect(self.dispatch(k)))
+            failed = np.flatnonzero(~data["converged"]) if self.first is not None else []
+            self.held[k] = data
+            self.waiting[k] = len(failed)
+            self.queue.extend((k, int(r)) for r in failed)
+            self.retry(final=False)
+            self.release()
+        self.retry(final=True)
+        self.release()
+
+    def retry(self, final: bool) -> None:
+        # Retry when a batch is full, when too many chunks wait (so a kill loses
+        # little), and at the end.
+        while self.queue and (final or len(self.queue) >= self.retry_size
+                              or len(self.held) > 4):
+            batch, self.queue = self.queue[: self.retry_size], self.queue[self.retry_size:]
+            q = np.stack([self.held[k]["actuation"][r] for k, r in batch])
+            out = self.solver.collect(self.solver.dispatch(q, self.retry_size, self.newton))
+            for j, (k, r) in enumerate(batch):
+                for name in _RESULT_FIELDS:
+                    self.held[k][name][r] = out[name][j]
+                self.waiting[k] -= 1
+
+    def release(self) -> None:
+        for k in sorted(self.held):
+            if self.waiting[k] == 0:
+                data = self.held.pop(k)
+                del self.waiting[k]
+                self.write(k, data)
+                n = data["index"].shape[0]
+                self.solved += n
+                self.bar.update(n)
+                _on_chunk_written(k)
 
 
 @eqx.filter_jit
@@ -484,7 +586,7 @@ def _load_json(load: Load) -> dict[str, Any]:
 
 
 def _settings(model, samples, num_samples, scheme, seed, bounds, user_bounds, chunk_size,
-              load, integrator, newton, robot_file):
+              load, integrator, newton):
     settings = {
         "robot": {
             "type": type(model).__name__,
@@ -507,8 +609,6 @@ def _settings(model, samples, num_samples, scheme, seed, bounds, user_bounds, ch
         "newton": repr(newton),
         "dtype": str(jnp.dtype(jnp.result_type(float))),
     }
-    if robot_file is not None:
-        settings["robot"]["file"] = str(robot_file)
     return json.loads(json.dumps(settings))  # the form it takes after a round trip
 
 
@@ -518,7 +618,7 @@ def _version() -> str:
     return __version__
 
 
-def _prepare_folder(out: Path, settings: dict, resume: bool, base) -> None:
+def _prepare_folder(out: Path, settings: dict, resume: bool, base, robot_file) -> None:
     manifest = out / MANIFEST
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -553,6 +653,7 @@ def _prepare_folder(out: Path, settings: dict, resume: bool, base) -> None:
         "settings": settings,
         "fields": list(_FIELDS),
         "base_position": np.asarray(base).tolist(),
+        "robot_file": None if robot_file is None else str(robot_file),
     }
     try:
         _write_json(manifest, record)
@@ -569,7 +670,8 @@ def _check_manifest(path: Path, old: dict, settings: dict) -> None:
             f"writes {FORMAT_VERSION}; start a new folder"
         )
     stored = old.get("settings", {})
-    diff = sorted(k for k in set(stored) | set(settings) if stored.get(k) != settings.get(k))
+    keys = set(stored) | set(settings)
+    diff = sorted(k for k in keys if stored.get(k) != settings.get(k))
     if diff:
         details = "; ".join(
             f"{k}: stored {_short(stored.get(k))}, now {_short(settings.get(k))}"
@@ -614,7 +716,7 @@ def load_workspace(out) -> WorkspaceResult:
     return _concatenate(parts, base, settings["robot"]["num_actuators"], out)
 
 
-# --- progress ------------------------------------------------------------------------------
+# --- progress -----------------------------------------------------------------------------
 
 
 class Progress:
@@ -690,7 +792,7 @@ def _on_chunk_written(k: int) -> None:
     """Called after chunk `k` is safely on disk (tests replace it to simulate a kill)."""
 
 
-# --- the entry point -------------------------------------------------------------------------
+# --- the entry point ----------------------------------------------------------------------
 
 
 def sample(
@@ -709,6 +811,7 @@ def sample(
     devices=None,
     integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
     newton: Newton = DEFAULT_NEWTON,
+    two_pass: bool = True,
     plot: bool = True,
     robot_file=None,
 ) -> WorkspaceResult:
@@ -726,8 +829,9 @@ def sample(
     - `bounds`: `None` (the robot's own constraints) or `(lower, upper)` inside them,
       model order, SI units (NaN keeps the robot's bound); outside: `ValueError`.
     - `load`: a constant external [`Load`][] for every sample; default none.
-    - `chunk_size`: samples per jitted call (rounded up to a multiple of the device
-      count, and down to the run's size for small runs).
+    - `chunk_size`: samples per chunk file and jitted call (at most the run's size;
+      the batch is padded to a multiple of the device count, so a run may be resumed
+      on another number of devices).
     - `out`: output folder (see the module docstring), or `None` to keep everything in
       memory.
     - `resume`: finish the run in `out` (its manifest must match); a missing manifest
@@ -736,6 +840,11 @@ def sample(
     - `quiet`: no progress bar whatever `progress` says.
     - `devices`: JAX devices to shard over (a list, or a count); default all.
     - `integrator`, `newton`: solver settings, as for [`ctr_jax.solve`][].
+    - `two_pass`: solve every sample first by Newton from the guess alone (at most
+      `newton.max_steps` iterations), then re-solve only the failures with the full
+      `newton` settings (continuation), batched together: the same results, without a
+      few hard samples holding back whole chunks (under `vmap` a batch iterates until
+      its slowest element is done). No effect when `newton.continuation` is off.
     - `plot`: with `out`, also write `workspace.png`.
     - `robot_file`: recorded in the manifest (the command line passes its path).
 
@@ -754,6 +863,8 @@ def sample(
         raise ValueError(f"scheme must be one of {', '.join(SCHEMES)}; got {scheme!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if resume and out is None:
+        raise ValueError("resume=True needs the output folder `out` of the run to finish")
     load = Load() if load is None else load
     mesh = _mesh(devices)
     num_devices = mesh.devices.size
@@ -765,17 +876,16 @@ def sample(
             f"bounds: lower={lo.tolist()}, upper={hi.tolist()}: no grid point of "
             f"{samples} is an admissible actuation"
         )
-    chunk = min(int(chunk_size), num)
-    chunk = num_devices * math.ceil(chunk / num_devices)
+    chunk = min(int(chunk_size), num)  # samples per file, whatever the devices
     num_chunks = math.ceil(num / chunk)
     base = np.asarray(_base_position(model, load), dtype=float)
 
     writer = out is not None and jax.process_index() == 0
     out_path = None if out is None else Path(out)
     settings = _settings(model, samples, num, scheme, seed, (lo, hi), user_bounds, chunk,
-                         load, integrator, newton, robot_file)
+                         load, integrator, newton)
     if writer:
-        _prepare_folder(out_path, settings, resume, base)
+        _prepare_folder(out_path, settings, resume, base, robot_file)
 
     parts: dict[int, dict[str, np.ndarray]] = {}
     todo = []
@@ -796,26 +906,21 @@ def sample(
 
     done = sum(p["index"].shape[0] for p in parts.values())
     bar = Progress(num, done, enabled=False if quiet else progress)
-    solver = _ChunkSolver(model, load, integrator, newton, mesh, chunk, actuations)
+
+    def write(k, data):
+        parts[k] = data
+        if writer:
+            _write_chunk(out_path, k, data)
+
+    solver = _ChunkSolver(model, load, integrator, mesh)
+    loop = _Run(solver, actuations, chunk, newton, two_pass, num_devices, write, bar)
     t0 = time.perf_counter()
-    solved = 0
     try:
-        pending = solver.dispatch(todo[0]) if todo else None
-        for i, k in enumerate(todo):
-            # Dispatch the next chunk before waiting on this one: the devices stay
-            # busy while the host writes files.
-            following = solver.dispatch(todo[i + 1]) if i + 1 < len(todo) else None
-            data = solver.collect(pending)
-            pending = following
-            parts[k] = data
-            if writer:
-                _write_chunk(out_path, k, data)
-            solved += data["index"].shape[0]
-            bar.update(data["index"].shape[0])
-            _on_chunk_written(k)
+        loop.run(todo)
     finally:
         bar.close()
     elapsed = time.perf_counter() - t0
+    solved = loop.solved
 
     result = _concatenate([parts[k] for k in sorted(parts)], base, model.num_actuators,
                           out_path)
@@ -835,7 +940,7 @@ def sample(
     return result
 
 
-# --- plot -------------------------------------------------------------------------------------
+# --- plot ---------------------------------------------------------------------------------
 
 
 def plot_workspace(result: WorkspaceResult, path=None, *, title=None, max_points=50_000):
@@ -878,7 +983,7 @@ def plot_workspace(result: WorkspaceResult, path=None, *, title=None, max_points
                          cmap="viridis", depthshade=False, label="converged")
     if len(fails):
         ax3.scatter(fails[:, 0], fails[:, 1], fails[:, 2], c="red", marker="x", s=18,
-                    label=f"not converged ({n_fail})")
+                    label=f"not converged ({n_fail}; last iterate)")
     for ax, (a, b, xl, yl) in zip(axes2, views):
         if len(tips):
             ax.scatter(tips[:, a], tips[:, b], c=dist, s=size, cmap="viridis",
@@ -915,117 +1020,41 @@ def _thin(points: np.ndarray, limit: int) -> np.ndarray:
     return points[np.linspace(0, len(points) - 1, limit).astype(int)]
 
 
-# --- demo -----------------------------------------------------------------------------------
+# --- demo ---------------------------------------------------------------------------------
 
 
-def run_demo(out_dir="ctr-jax-demo", *, samples: int | None = None, quiet: bool = False,
-             resume: bool = False) -> WorkspaceResult:
-    """The workspace of the demo robot, written to `out_dir` (about a minute on a laptop
-    CPU, compilation included): the Table 5.1 concentric-tube robot when this version
-    ships `ctr_jax/robots/table5_1.toml` with actuation bounds, otherwise a rod actuated
-    by its tip moment under its own weight.
+def run_demo(out_dir="ctr-jax-demo", *, robot_file=None, samples: int | None = None,
+             quiet: bool = False, resume: bool = True) -> WorkspaceResult:
+    """A workspace run that writes `out_dir/workspace.png`: by default of a built-in
+    robot (a nitinol rod actuated by its tip moment, under its own weight; 4000 Sobol
+    samples, about half a minute on a laptop CPU, compilation included), or of the
+    robot in `robot_file` (e.g. `robots/table5_1.toml`; 2000 samples by default).
 
     **Arguments:**
 
-    - `out_dir`: output folder (a fresh one, or an earlier demo's with `resume`).
-    - `samples`: sample count (default: the demo's, 2000–4000).
+    - `out_dir`: output folder; an earlier demo's is finished or, if complete, only
+      summarised and plotted again (`resume`).
+    - `robot_file`: a robot file to sample instead of the built-in robot.
+    - `samples`: sample count (default: 4000 for the built-in robot, 2000 otherwise).
     - `quiet`: no progress bar.
 
-    **Returns:** the [`WorkspaceResult`][]; the plot is `out_dir/workspace.png`.
+    **Returns:** the [`WorkspaceResult`][].
     """
-    from ._workspace_demo import demo_robot
+    if robot_file is None:
+        from ._workspace_demo import demo_robot
 
-    model, load, default_samples, title = demo_robot()
+        model, load, default_samples, title = demo_robot()
+    else:
+        from .io import load_robot
+
+        model, load, default_samples = load_robot(robot_file), Load(), 2000
+        title = f"{Path(robot_file).stem} ({type(model).__name__})"
     out = Path(out_dir)
     result = sample(model, samples or default_samples, scheme="sobol", load=load,
-                    chunk_size=500, out=out, resume=resume, quiet=quiet, plot=False)
+                    chunk_size=500, out=out, resume=resume, quiet=quiet, plot=False,
+                    robot_file=robot_file)
     plot_workspace(result, out / PLOT, title=title)
     return result
-
-
-# --- command line -------------------------------------------------------------------------------
-
-
-def add_workspace_parser(subparsers) -> None:
-    """Add `ctr-jax workspace` to the command line's subparsers."""
-    p = subparsers.add_parser(
-        "workspace",
-        help="sample a robot's workspace",
-        description="Solve the robot in ROBOT.toml at N admissible actuations (vmapped "
-        "chunks over all JAX devices) and write the samples (NumPy .npz chunks), a "
-        "manifest, a summary and a plot of the reachable tip positions to DIR. "
-        "Several CPU devices: XLA_FLAGS=--xla_force_host_platform_device_count=K.",
-    )
-    p.add_argument("robot", metavar="ROBOT.toml", help="robot file")
-    p.add_argument("--samples", "-n", type=int, required=True, metavar="N",
-                   help="number of samples (grid: the largest full grid of at most N)")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--scheme", choices=SCHEMES, default="random",
-                   help="sampling scheme (default random)")
-    p.add_argument("--seed", type=int, default=0,
-                   help="random seed (also shifts sobol/halton; default 0)")
-    p.add_argument("--bounds", nargs=2, type=float, action="append", metavar=("LO", "HI"),
-                   help="bounds of one actuator; give it once per actuator in the robot's "
-                   "actuation order (concentric tubes: alpha_1..n, then beta_1..n), in SI "
-                   "units: radians for rotations (not degrees), m, N; nan keeps the "
-                   "robot's own bound. Default: the robot's constraints")
-    p.add_argument("--tip-force", nargs=3, type=float, metavar=("FX", "FY", "FZ"),
-                   help="constant tip force in the base frame (N)")
-    p.add_argument("--tip-moment", nargs=3, type=float, metavar=("MX", "MY", "MZ"),
-                   help="constant tip moment in the base frame (N·m)")
-    p.add_argument("--distributed-force", nargs=3, type=float, metavar=("FX", "FY", "FZ"),
-                   help="constant force per length in the base frame, e.g. weight (N/m)")
-    p.add_argument("--chunk-size", type=int, default=1024,
-                   help="samples per vmapped call (default 1024)")
-    p.add_argument("--resume", action="store_true",
-                   help="finish an interrupted run in DIR (settings must match)")
-    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
-    p.add_argument("--no-plot", action="store_true", help="do not write workspace.png")
-
-
-def cmd_workspace(args) -> int:
-    """Run `ctr-jax workspace`; returns the exit status (0; bad input raises)."""
-    from .cli import CliError
-    from .io import load_robot
-
-    if args.samples is None or args.samples <= 0:
-        raise CliError(f"--samples {args.samples}: must be a positive integer")
-    if args.chunk_size <= 0:
-        raise CliError(f"--chunk-size {args.chunk_size}: must be a positive integer")
-    model = load_robot(args.robot)
-    bounds = None
-    if args.bounds:
-        if len(args.bounds) != model.num_actuators:
-            raise CliError(
-                f"--bounds given {len(args.bounds)} times; the robot has "
-                f"{model.num_actuators} actuators (give one LO HI pair for each)"
-            )
-        bounds = ([b[0] for b in args.bounds], [b[1] for b in args.bounds])
-    load = Load(
-        tip_force=args.tip_force or (0.0, 0.0, 0.0),
-        tip_moment=args.tip_moment or (0.0, 0.0, 0.0),
-        distributed_force=args.distributed_force or (0.0, 0.0, 0.0),
-    )
-    try:
-        result = sample(
-            model, args.samples, scheme=args.scheme, seed=args.seed, bounds=bounds,
-            load=load, chunk_size=args.chunk_size, out=args.out, resume=args.resume,
-            quiet=args.quiet, plot=not args.no_plot, robot_file=args.robot,
-        )
-    except ValueError as e:
-        raise CliError(str(e)) from None
-    summary = json.loads((Path(args.out) / SUMMARY).read_text())
-    run = summary["this_run"]
-    print(f"samples: {summary['samples']:,}  converged: {summary['converged']:,}  "
-          f"failed: {summary['failed']:,} ({100 * summary['failure_rate']:.2f} %)")
-    if summary["reach"] is not None:
-        print(f"reach: {summary['reach']:.6g} m from the base")
-    if run["samples_per_second"]:
-        print(f"solved {run['samples_solved']:,} samples in {run['seconds']:.1f} s "
-              f"({run['samples_per_second']:,.0f} samples/s on {run['devices']} "
-              f"{run['platform']} device(s), compile time included)")
-    print(f"wrote {result.out}")
-    return 0
 
 
 __all__ = [

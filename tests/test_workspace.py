@@ -165,7 +165,7 @@ def test_same_seed_same_samples():
     assert_same(r1, r2, "two runs with one seed")
 
 
-# --- solving ---------------------------------------------------------------------------------
+# --- solving ------------------------------------------------------------------------------
 
 
 def test_tip_moment_gives_circular_arcs():
@@ -196,7 +196,7 @@ def test_tip_moment_gives_circular_arcs():
     assert summary["reach"] == pytest.approx(chord.max(), rel=1e-5), "reach"
 
 
-# --- the output folder -------------------------------------------------------------------------
+# --- the output folder --------------------------------------------------------------------
 
 
 def test_output_folder(tmp_path):
@@ -251,13 +251,13 @@ def test_killed_and_resumed_run_equals_uninterrupted(tmp_path, monkeypatch):
     (out / "chunks" / ".chunk-000002.npz.tmp-99999").write_bytes(b"half a file")
 
     solved = []
-    dispatch = workspace._ChunkSolver.dispatch
+    dispatch = workspace._Run.dispatch
 
     def recording_dispatch(self, k):
         solved.append(k)
         return dispatch(self, k)
 
-    monkeypatch.setattr(workspace._ChunkSolver, "dispatch", recording_dispatch)
+    monkeypatch.setattr(workspace._Run, "dispatch", recording_dispatch)
     resumed = run(model, n, out=out, seed=11, resume=True)
     assert solved == [2, 3, 4], "finished chunks are not solved again"
     assert_same(resumed, reference, "resumed run")
@@ -292,7 +292,7 @@ def test_resume_checks_the_manifest(tmp_path):
         run(moment_rod(max_moment=0.1), CHUNK, out=out, seed=1, resume=True)
 
 
-# --- failures -------------------------------------------------------------------------------------
+# --- failures -----------------------------------------------------------------------------
 
 
 def rod_toml(tmp_path) -> Path:
@@ -314,7 +314,11 @@ def test_failures_are_flagged_not_dropped(tmp_path):
     rod = load_robot(rod_toml(tmp_path))
     out = tmp_path / "ws"
     bad = ctr_jax.Load(tip_force=(float("nan"), 0.0, 0.0))
-    result = workspace.sample(rod, CHUNK + 3, load=bad, chunk_size=CHUNK, out=out)
+    # Newton without continuation, as in the first pass of the command line's run
+    # below: one compiled solver serves both tests.
+    newton = ctr_jax.Newton(continuation=False, max_total_steps=20)
+    result = workspace.sample(rod, CHUNK + 3, load=bad, chunk_size=CHUNK, out=out,
+                              newton=newton)
     assert result.num_samples == CHUNK + 3, "failed samples are kept"
     np.testing.assert_array_equal(result.index, np.arange(CHUNK + 3))
     assert not result.converged.any(), "failures are flagged"
@@ -328,13 +332,35 @@ def test_failures_are_flagged_not_dropped(tmp_path):
     assert on_disk.num_samples == CHUNK + 3 and not on_disk.converged.any()
 
     # The same compiled solver without the impossible load: the rod at rest.
-    fine = workspace.sample(rod, CHUNK, chunk_size=CHUNK)
+    fine = workspace.sample(rod, CHUNK, chunk_size=CHUNK, newton=newton)
     assert fine.converged.all()
     np.testing.assert_allclose(fine.tip_position, np.tile([0.0, 0.0, LENGTH], (CHUNK, 1)),
                                atol=1e-12, err_msg="a rod without load is straight")
 
 
-# --- sharding ---------------------------------------------------------------------------------------
+def test_two_pass_equals_one_pass_and_keeps_failures(tmp_path):
+    """Under a tip force with a tight Newton budget some samples converge and some do
+    not; retrying the failures apart (two passes) changes no result, and every failure
+    stays in place, flagged."""
+    model = moment_rod(max_moment=0.3)
+    load = ctr_jax.Load(tip_force=(0.4, 0.0, -0.4))
+    newton = ctr_jax.Newton(max_steps=3, max_total_steps=24)
+    n = 3 * CHUNK
+    two = run(model, n, load=load, newton=newton, out=tmp_path / "ws")
+    one = run(model, n, load=load, newton=newton, two_pass=False)
+    assert 0 < two.converged.sum() < n, "a mix of converged and failed samples"
+    assert_same(two, one, "two passes against one")
+    assert_same(workspace.load_workspace(tmp_path / "ws"), one, "two passes on disk")
+    failed = ~two.converged
+    assert np.isnan(two.tip_position[failed]).all(), "no tip reported for a failure"
+    assert np.isfinite(two.tip_position[~failed]).all()
+    assert np.all(two.residual_norm[failed] > 1e-10), "failures keep their residual"
+    summary = json.loads((tmp_path / "ws" / "summary.json").read_text())
+    assert summary["failed"] == int(failed.sum())
+    assert summary["failure_rate"] == pytest.approx(failed.mean())
+
+
+# --- sharding -----------------------------------------------------------------------------
 
 _SHARDED_SCRIPT = """
 import sys
@@ -376,7 +402,7 @@ def test_sharded_equals_unsharded(tmp_path):
                                        atol=1e-15, err_msg=f"sharded: {field}")
 
 
-# --- progress ----------------------------------------------------------------------------------------
+# --- progress -----------------------------------------------------------------------------
 
 
 def test_progress_bar():
@@ -401,7 +427,7 @@ def test_sample_is_quiet_when_asked(capsys):
     assert "samples/s" in capsys.readouterr().err
 
 
-# --- bad arguments --------------------------------------------------------------------------------------
+# --- bad arguments ------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize(
@@ -410,7 +436,8 @@ def test_sample_is_quiet_when_asked(capsys):
         (dict(samples=0), "samples must be a positive integer, got 0"),
         (dict(samples=-5), "got -5"),
         (dict(samples=2.5), "got 2.5"),
-        (dict(bounds=([-0.3, -0.1], [0.1, 0.1])), r"actuator 0: \[-0.3, 0.1\] lies outside"),
+        (dict(bounds=([-0.3, -0.1], [0.1, 0.1])),
+         r"actuator 0: \[-0.3, 0.1\] lies outside"),
         (dict(bounds=([-0.1, -0.1], [0.1, 0.25])), r"actuator 1: .* \[-0.2, 0.2\]"),
         (dict(bounds=([0.1, -0.1], [-0.1, 0.1])), "lower bound 0.1 is above"),
         (dict(bounds=([0.1], [0.2])), "must have 2 entries"),
@@ -418,6 +445,7 @@ def test_sample_is_quiet_when_asked(capsys):
         (dict(chunk_size=0), "chunk_size must be a positive integer, got 0"),
         (dict(seed=-1), "seed must be a non-negative integer, got -1"),
         (dict(devices=99), "devices = 99"),
+        (dict(resume=True), "resume=True needs the output folder"),
     ],
 )
 def test_bad_arguments(kwargs, message):
@@ -440,7 +468,7 @@ def test_unwritable_output_folder(tmp_path):
         run(moment_rod(), CHUNK, out=blocker / "ws")
 
 
-# --- command line ----------------------------------------------------------------------------------------
+# --- command line -------------------------------------------------------------------------
 
 
 def parse(argv):
@@ -459,7 +487,7 @@ def test_command_line(tmp_path, capsys):
     assert "converged: 8" in printed.out and "samples/s" in printed.out
     assert printed.err == "", "--quiet draws no progress bar"
     manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["settings"]["robot"]["file"] == str(robot)
+    assert manifest["robot_file"] == str(robot)
     args = parse(["workspace", str(robot), "--samples", str(CHUNK), "--out", str(out),
                   "--chunk-size", str(CHUNK), "--resume", "--quiet"])
     assert workspace.cmd_workspace(args) == 0, "resuming a finished run"
@@ -471,7 +499,8 @@ def test_command_line(tmp_path, capsys):
         (["--samples", "0"], "--samples 0: must be a positive integer"),
         (["--samples", "-3"], "--samples -3"),
         (["--samples", "8", "--chunk-size", "0"], "--chunk-size 0"),
-        (["--samples", "8", "--bounds", "0", "1"], "--bounds given 1 times; the robot has 0"),
+        (["--samples", "8", "--bounds", "0", "1"],
+         "--bounds given 1 times; the robot has 0"),
     ],
 )
 def test_command_line_bad_arguments(tmp_path, extra, message):
