@@ -96,6 +96,18 @@ class RotationOffset(AbstractTransform):
         return nominal @ euler_xyz(z)
 
 
+class SharedScale(AbstractTransform):
+    """One positive factor exp(z) applied to several arrays at once: `where` returns a
+    tuple of fields (e.g. Young's modulus at fixed Poisson ratio scales both the
+    bending–torsion and the shear–extension stiffness of a rod)."""
+
+    def initial(self, nominal):
+        return jnp.zeros((), jnp.result_type(float))
+
+    def value(self, z, nominal):
+        return tuple(n * jnp.exp(z) for n in nominal)
+
+
 @dataclasses.dataclass(frozen=True)
 class FreeParameter:
     """One free parameter: a name, where it sits in the model, how it is parametrised.
@@ -104,9 +116,10 @@ class FreeParameter:
 
     - `name`: used in reports.
     - `where`: a function model → array field (as in `eqx.tree_at`), e.g.
-      `lambda m: m.bending_torsion_stiffness`.
+      `lambda m: m.bending_torsion_stiffness`, or a tuple of fields for
+      [`SharedScale`][].
     - `transform`: [`Positive`][] (default), [`Offset`][], [`Bounded`][] or
-      [`RotationOffset`][].
+      [`RotationOffset`][] or [`SharedScale`][].
     """
 
     name: str
@@ -347,9 +360,21 @@ class CalibrationResult(eqx.Module):
     variables: list
 
 
+def _numpy(x):
+    return tuple(np.asarray(v) for v in x) if isinstance(x, tuple) else np.asarray(x)
+
+
+def _flat(x):
+    return list(x) if isinstance(x, tuple) else [x]
+
+
 def _apply(model, free, z, nominals):
-    values = [p.transform.value(zi, n) for p, zi, n in zip(free, z, nominals)]
-    return eqx.tree_at(lambda m: [p.where(m) for p in free], model, values)
+    values = []
+    for p, zi, n in zip(free, z, nominals):
+        values.extend(_flat(p.transform.value(zi, n)))
+    return eqx.tree_at(
+        lambda m: [node for p in free for node in _flat(p.where(m))], model, values
+    )
 
 
 def make_loss(model, free, data, *, loss="euclidean", huber_delta=1e-3,
@@ -465,8 +490,8 @@ def fit(
     fitted = _apply(model, free, z, nominals)
     return CalibrationResult(
         model=fitted,
-        values={p.name: np.asarray(p.where(fitted)) for p in free},
-        nominal={p.name: np.asarray(n) for p, n in zip(free, nominals)},
+        values={p.name: _numpy(p.where(fitted)) for p in free},
+        nominal={p.name: _numpy(n) for p, n in zip(free, nominals)},
         loss_history=np.asarray(history),
         errors_before=np.asarray(aux0["errors"]),
         errors_after=np.asarray(aux_final["errors"]),
@@ -604,8 +629,8 @@ def fit_least_squares(
     fitted = _apply(model, free, unravel(zf), nominals)
     return CalibrationResult(
         model=fitted,
-        values={p.name: np.asarray(p.where(fitted)) for p in free},
-        nominal={p.name: np.asarray(n) for p, n in zip(free, nominals)},
+        values={p.name: _numpy(p.where(fitted)) for p in free},
+        nominal={p.name: _numpy(n) for p, n in zip(free, nominals)},
         loss_history=np.asarray(history),
         errors_before=np.asarray(err0),
         errors_after=np.asarray(err1),
@@ -677,7 +702,7 @@ def fit_nelder_mead(
     wall = time.perf_counter() - start
     fitted = _apply(model, free, unravel(jnp.asarray(best)), nominals)
     return {
-        "values": {p.name: np.asarray(p.where(fitted)) for p in free},
+        "values": {p.name: _numpy(p.where(fitted)) for p in free},
         "model": fitted,
         "loss": min(history),
         "evaluations": len(history),

@@ -48,7 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     solve = sub.add_parser("solve", help="solve one configuration of a robot file",
                            description="Solve one configuration of the robot in ROBOT.toml.")
-    solve.add_argument("robot", metavar="ROBOT.toml", help="robot file")
+    solve.add_argument("robot", metavar="ROBOT.toml",
+                       help="robot file, or the name of a built-in robot (e.g. table5_1)")
     _add_actuation_options(solve)
     _add_load_options(solve)
     solve.add_argument("--json", action="store_true", help="print the result as one JSON object")
@@ -56,10 +57,35 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--nodes", type=int, default=None,
                        help="RK4 steps per segment (default 16)")
 
-    demo = sub.add_parser("demo", help="solve and plot a built-in robot",
-                          description="Solve a built-in robot and write its plot.")
+    jac = sub.add_parser(
+        "jacobian", help="Jacobian and compliance matrices of one configuration",
+        description="Spatial and body Jacobian J (6 x n_q) and compliance C (6 x 6, "
+        "with respect to the tip wrench [F; L] in the base frame) of the robot in "
+        "ROBOT.toml, at the tip and on request along the robot (dissertation 5.1).")
+    jac.add_argument("robot", metavar="ROBOT.toml",
+                     help="robot file, or the name of a built-in robot (e.g. table5_1)")
+    _add_actuation_options(jac)
+    _add_load_options(jac)
+    jac.add_argument("--method", default="propagation",
+                     choices=["propagation", "autodiff", "ivp_fd", "bvp_fd"],
+                     help="derivative propagation (default), forward-mode autodiff, "
+                     "IVP or BVP finite differences")
+    jac.add_argument("--along", action="store_true", help="also the matrices along s")
+    jac.add_argument("--json", action="store_true", help="print one JSON object")
+
+    from ._workspace_cli import add_workspace_parser
+
+    add_workspace_parser(sub)
+
+    demo = sub.add_parser(
+        "demo", help="workspace of the built-in Table 5.1 robot, with its plot",
+        description="Sample the workspace of the built-in three-tube robot of the "
+        "dissertation's Table 5.1 (Sobol actuations, no load) and write the samples, a "
+        "summary and workspace.png to DIR. About a minute on a laptop CPU.")
     demo.add_argument("--out", default="ctr-jax-demo", metavar="DIR",
                       help="output folder (default ./ctr-jax-demo)")
+    demo.add_argument("--samples", type=int, default=1000, help="sample count (default 1000)")
+    demo.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
 
@@ -141,6 +167,31 @@ def cmd_solve(args) -> int:
     return EXIT_OK
 
 
+def cmd_jacobian(args) -> int:
+    import numpy as np
+
+    from .jacobians import jacobian_json, jacobians
+
+    model = _load_model(args.robot)
+    q = _actuation(model, args)
+    result = jacobians(model, q, _load(args), method=args.method, along=args.along)
+    out = jacobian_json(result)
+    if args.json:
+        print(json.dumps(out))
+    elif out["converged"]:
+        np.set_printoptions(precision=5, suppress=False, linewidth=120)
+        print(f"converged (scaled residual {out['residual_norm']:.3g}); method {args.method}")
+        print("spatial Jacobian J^s (rows v, w; one column per actuator):")
+        print(np.asarray(out["spatial_jacobian"], dtype=float))
+        print("spatial compliance C^s (columns F, L):")
+        print(np.asarray(out["spatial_compliance"], dtype=float))
+    if not out["converged"]:
+        print("ctr-jax: the solve did not converge; no matrices are reported",
+              file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    return EXIT_OK
+
+
 def _print_summary(out):
     print(f"converged: {out['converged']}  (scaled residual {out['residual_norm']:.3g}, "
           f"{out['iterations']} Newton iterations)")
@@ -156,27 +207,20 @@ def _check_writable(path: Path):
 
 
 def cmd_demo(args) -> int:
-    from . import Load, solve
-    from .models.rod import Rod
-    from .plot import plot_solution
+    from .io import resolve_robot_path
+    from .workspace import PLOT, run_demo
 
-    out = Path(args.out)
+    if args.samples <= 0:
+        raise CliError(f"--samples {args.samples}: must be positive")
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise CliError(f"--out {out}: cannot create folder ({e.strerror})") from None
-    rod = Rod.from_material(0.5, 2e-3, 200e9, poisson_ratio=0.3,
-                            sections=[(0.25, (0.0, 0.0, 0.0)), (0.25, (2.0, 0.0, 0.0))])
-    load = Load(tip_force=(0.5, 0.0, -0.3), distributed_force=(0.0, 0.2, 0.0))
-    sol = solve(rod, None, load)
-    if not bool(sol.converged):
-        print("ctr-jax demo: the solve did not converge", file=sys.stderr)
-        return EXIT_NOT_CONVERGED
-    path = out / "demo.png"
-    plot_solution(rod, sol, path, title="ctr-jax demo: a precurved rod under load")
-    (out / "demo.json").write_text(json.dumps(solution_json(rod, sol)))
-    print(f"tip position (m): {[round(x, 6) for x in sol.tip_position.tolist()]}")
-    print(f"wrote {path} and {out / 'demo.json'}")
+        result = run_demo(args.out, robot_file=str(resolve_robot_path("table5_1")),
+                          samples=args.samples, quiet=args.quiet)
+    except ValueError as e:
+        raise CliError(str(e)) from None
+    summary = result.summary()
+    print(f"Table 5.1 concentric-tube robot: {summary['samples']:,} samples, "
+          f"{summary['failed']:,} not converged; reach {summary['reach']:.4g} m")
+    print(f"wrote {Path(args.out) / PLOT} and the samples in {args.out}")
     return EXIT_OK
 
 
@@ -194,6 +238,12 @@ def main(argv=None) -> int:
             return cmd_solve(args)
         if args.command == "demo":
             return cmd_demo(args)
+        if args.command == "jacobian":
+            return cmd_jacobian(args)
+        if args.command == "workspace":
+            from ._workspace_cli import cmd_workspace
+
+            return cmd_workspace(args)
         raise AssertionError(args.command)  # pragma: no cover
     except (CliError, RobotFileError) as e:
         print(f"ctr-jax: error: {e}", file=sys.stderr)

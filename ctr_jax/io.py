@@ -55,7 +55,9 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     try:
         text = path.read_text()
     except FileNotFoundError:
-        raise RobotFileError(f"{path}: no such file") from None
+        raise RobotFileError(
+            f"{path}: no such file (built-in robots: {', '.join(builtin_robots())})"
+        ) from None
     except OSError as e:
         raise RobotFileError(f"{path}: cannot read ({e.strerror})") from None
     try:
@@ -64,10 +66,32 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise RobotFileError(f"{path}: not valid TOML ({e})") from None
 
 
+BUILTIN_DIR = Path(__file__).parent / "robots"
+
+
+def builtin_robots() -> list[str]:
+    """Names of the robot files shipped with ctr-jax (the dissertation's robots)."""
+    return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
+
+
+def resolve_robot_path(path: str | Path) -> Path:
+    """`path` itself if it exists, else the built-in robot file of that name
+    (`"table5_1"` or `"table5_1.toml"`)."""
+    path = Path(path)
+    if path.exists():
+        return path
+    candidate = BUILTIN_DIR / (path.stem + ".toml")
+    if path.parent == Path(".") and candidate.exists():
+        return candidate
+    return path
+
+
 def load_robot(path: str | Path) -> AbstractRobotModel:
     """Read a robot file and build its model (a [`Rod`][], a concentric-tube robot, …).
 
-    Raises [`RobotFileError`][] for a malformed file."""
+    `path` may also name a built-in robot (see [`builtin_robots`][]), e.g.
+    `load_robot("table5_1")`. Raises [`RobotFileError`][] for a malformed file."""
+    path = resolve_robot_path(path)
     data = read_toml(path)
     return robot_from_dict(data, source=str(path))
 
@@ -195,4 +219,4 @@ def rod_from_toml(data: dict[str, Any], source: str):
     )
 
 
-__all__ = ["RobotFileError", "load_robot", "robot_from_dict", "read_toml"]
+__all__ = ["RobotFileError", "builtin_robots", "load_robot", "robot_from_dict", "read_toml"]

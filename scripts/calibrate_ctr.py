@@ -37,9 +37,9 @@ jax.config.update("jax_enable_x64", True)
 import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from ctr_jax.lie import euler_xyz  # noqa: E402
 
 from ctr_jax import calibration as cal  # noqa: E402
+from ctr_jax import lie  # noqa: E402
 from ctr_jax.models.concentric import ConstantPrecurvature, Tube, make_robot  # noqa: E402
 
 BETA1_MM = [-131.7, -154.7, -177.7, -200.7, -223.7]
@@ -142,7 +142,7 @@ def main():
         (jnp.array([TRUE_STIFFNESS["E1I1"] / I[0], TRUE_STIFFNESS["E2I2"] / I[1]]),
          jnp.array([TRUE_STIFFNESS["G1J1"] / (2 * I[0]), TRUE_STIFFNESS["G2J2"] / (2 * I[1])]),
          jnp.array(TRUE_OFFSET_MM) * 1e-3,
-         euler_xyz(jnp.radians(jnp.array(TRUE_EULER_DEG)))),
+         lie.euler_xyz(jnp.radians(jnp.array(TRUE_EULER_DEG)))),
     )
     q, force, arcs, ids = experiments_layout(nominal)
     t0 = time.perf_counter()

@@ -142,3 +142,13 @@ def test_backbone_interpolation_is_fourth_order():
         errors.append(float(jnp.abs(cal.backbone_at(TRUE, sol, jnp.zeros(0), load, s)
                                      - ref).max()))
     assert errors[1] < errors[0] / 10, f"halving the step: {errors}"
+
+
+def test_shared_scale_moves_several_fields_by_one_factor():
+    free = [cal.FreeParameter(
+        "E", lambda m: (m.bending_torsion_stiffness, m.shear_extension_stiffness),
+        cal.SharedScale())]
+    nominals = [p.where(NOMINAL) for p in free]
+    moved = cal._apply(NOMINAL, free, [jnp.log(1.1)], nominals)
+    assert np.allclose(moved.bending_torsion_stiffness, 1.1 * NOMINAL.bending_torsion_stiffness)
+    assert np.allclose(moved.shear_extension_stiffness, 1.1 * NOMINAL.shear_extension_stiffness)

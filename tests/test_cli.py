@@ -81,5 +81,22 @@ def test_actuation_flags_a_rod_does_not_take(flag, capsys):
 
 
 def test_demo_writes_its_plot(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path / "demo")]) == 0
-    assert (tmp_path / "demo" / "demo.png").exists()
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--samples", "48", "--quiet"]) == 0
+    assert (tmp_path / "demo" / "workspace.png").stat().st_size > 10_000
+    assert "Table 5.1" in capsys.readouterr().out
+    assert main(["demo", "--out", str(tmp_path / "demo2"), "--samples", "0"]) == 2
+
+
+def test_jacobian_command_prints_matrices(capsys):
+    code = main(["jacobian", ROBOT, "--tip-force", "1e-6", "0", "0", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["converged"]
+    Cb = np.asarray(out["body_compliance"], dtype=float)
+    Cs = np.asarray(out["spatial_compliance"], dtype=float)
+    assert Cb.shape == Cs.shape == (6, 6)
+    # Near the straight shape: tip displacement L^3/3EI and rotation L^2/2EI per unit
+    # force (body twist), and the spatial twist's linear part dp - w x p = -L^3/6EI.
+    EI, L = 200e9 * np.pi * (2e-3) ** 4 / 64, 0.5
+    assert np.isclose(Cb[0, 0], L**3 / (3 * EI), rtol=1e-4)
+    assert np.isclose(Cb[4, 0], L**2 / (2 * EI), rtol=1e-4)
+    assert np.isclose(Cs[0, 0], -(L**3) / (6 * EI), rtol=1e-4)

@@ -60,40 +60,37 @@ def _norm(r):
     return jnp.where(jnp.all(jnp.isfinite(r)), jnp.max(jnp.abs(r)), jnp.inf)
 
 
-def _newton_step(fn, x, r, nrm, max_backtracks):
-    """One Newton step with a backtracking line search on the max-norm.
-    Returns (x, r, norm, progressed)."""
-    J = jax.jacfwd(fn)(x)
+def _newton_step(fn, x, max_backtracks):
+    """One Newton step from `x` with a backtracking line search on the max-norm.
+
+    The residual at `x` comes out of the same forward-mode pass as the Jacobian, and
+    the line search tries λ = 1, 1/2, … in one loop, so the integration is traced
+    only twice here (compile time grows with every trace).
+    Returns (x_new, norm at x_new, norm at x, progressed)."""
+    J, r = jax.jacfwd(lambda u: (fn(u), fn(u)), has_aux=True)(x)
+    nrm = _norm(r)
     dx = jnp.linalg.solve(J, -r)
     dx = jnp.where(jnp.all(jnp.isfinite(dx)), dx, 0.0)
 
     def bt_cond(c):
-        lam, _, n_new, k = c
-        return (n_new > (1.0 - 1e-4 * lam) * nrm) & (k < max_backtracks)
+        lam, n_new, k = c
+        return (n_new > (1.0 - 1e-4 * lam) * nrm) & (k <= max_backtracks)
 
     def bt_body(c):
-        lam, _, _, k = c
-        lam = 0.5 * lam
-        r_new = fn(x + lam * dx)
-        return lam, r_new, _norm(r_new), k + 1
+        lam, _, k = c
+        lam = jnp.where(k == 0, 1.0, 0.5 * lam)
+        return lam, _norm(fn(x + lam * dx)), k + 1
 
-    r1 = fn(x + dx)
-    lam, r_new, n_new, _ = jax.lax.while_loop(
-        bt_cond, bt_body, (jnp.ones((), x.dtype), r1, _norm(r1), 0)
+    lam, n_new, _ = jax.lax.while_loop(
+        bt_cond, bt_body, (jnp.ones((), x.dtype), jnp.asarray(jnp.inf, x.dtype), 0)
     )
     accept = n_new < nrm
-    return (
-        jnp.where(accept, x + lam * dx, x),
-        jnp.where(accept, r_new, r),
-        jnp.where(accept, n_new, nrm),
-        accept,
-    )
+    return jnp.where(accept, x + lam * dx, x), jnp.where(accept, n_new, nrm), nrm, accept
 
 
 class _State(eqx.Module):
     x: Array  # current iterate
-    r: Array  # its scaled residual at the current target fraction
-    nrm: Array
+    nrm: Array  # its scaled residual norm at the current target (inf: not yet known)
     target: Array  # fraction of the homotopy being solved now
     good: Array  # last fraction solved (-1: none yet)
     x_good: Array
@@ -137,7 +134,6 @@ def shoot(
     one = jnp.ones((), dtype)
     state = _State(
         x=guess,
-        r=r0,
         nrm=n0,
         target=one,
         good=-one,
@@ -150,13 +146,20 @@ def shoot(
         converged=n0 <= tol,
     )
     min_step = 1.0 / 1024.0
+    q0, load0 = model.homotopy(q, load, 0.0)
+    cold = model.initial_guess(q0, load0)
 
     def cond(st):
         return ~st.done
 
     def body(st):
         fn = fn_at(st.target)
-        x, r, nrm, progressed = _newton_step(fn, st.x, st.r, st.nrm, newton.max_backtracks)
+        x, nrm, nrm_before, progressed = _newton_step(fn, st.x, newton.max_backtracks)
+        # A stage whose starting point already solves it (known only now, when the
+        # residual there was first evaluated) counts as solved without a step.
+        already = nrm_before <= tol
+        x = jnp.where(already, st.x, x)
+        nrm = jnp.where(already, nrm_before, nrm)
         stage_iters = st.stage_iters + 1
         total = st.total_iters + 1
         solved = nrm <= tol
@@ -185,27 +188,18 @@ def shoot(
                 st.target,
             ),
         )
-        q0, load0 = model.homotopy(q, load, 0.0)
-        cold = model.initial_guess(q0, load0)
         x_next = jnp.where(
             start_cont, cold, jnp.where(retreat, jnp.where(good < 0, cold, x_good), x)
         )
         x_next = jnp.where(finished, x, x_next)
         changed = start_cont | advance | retreat
-        r_next = jax.lax.cond(
-            jnp.any(changed),
-            lambda: fn_at(target)(x_next),
-            lambda: r,
-        )
-        r_next = jnp.where(changed, r_next, r)
         gave_up = (failed & (~st.continuing) & (not newton.continuation)) | (
             retreat & (new_step < min_step)
         )
         done = finished | gave_up | out_of_budget
         return _State(
             x=x_next,
-            r=r_next,
-            nrm=jnp.where(changed, _norm(r_next), nrm),
+            nrm=jnp.where(changed, jnp.inf, nrm),
             target=target,
             good=good,
             x_good=x_good,
