@@ -197,13 +197,18 @@ def rod_table(table: Any, name: str, source: str) -> dict[str, Any]:
 
 def rod_from_toml(data: dict[str, Any], source: str):
     """`type = "rod"`: a `[rod]` table and an optional `[base]` table."""
-    from .models.rod import Rod
-
     check_top_level(data, ("rod", "base"), source)
     if "rod" not in data:
         raise RobotFileError(f"{source}: [rod]: missing required table")
     rod = rod_table(data["rod"], "rod", source)
     position, rotation = base_pose_from_toml(data, source)
+    return rod_from_table(rod, position, rotation)
+
+
+def rod_from_table(rod: dict[str, Any], position, rotation):
+    """The [`Rod`][] of a table validated by [`rod_table`][], at a base pose."""
+    from .models.rod import Rod
+
     return Rod.from_material(
         rod["length"],
         rod["outer_diameter"],

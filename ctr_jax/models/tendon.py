@@ -618,19 +618,7 @@ def from_toml(data, source: str) -> TendonRobot:
     if not tables:
         raise RobotFileError(f"{source}: [[tendons]]: at least one tendon is needed")
     position, rotation = io.base_pose_from_toml(data, source)
-    backbone = Rod.from_material(
-        rod["length"],
-        rod["outer_diameter"],
-        rod["youngs_modulus"],
-        inner_diameter=rod["inner_diameter"],
-        shear_modulus=rod["shear_modulus"],
-        poisson_ratio=rod["poisson_ratio"],
-        model=rod["model"],
-        weight_per_length=rod["weight_per_length"],
-        sections=rod["sections"],
-        base_position=position,
-        base_rotation=rotation,
-    )
+    backbone = io.rod_from_table(rod, position, rotation)
     limit = top["cross_section_radius"]
     routes, ends = [], []
     for i, table in enumerate(tables):
