@@ -158,18 +158,25 @@ def check_top_level(data, allowed, source):
             )
 
 
+def check_section_and_moduli(table: dict[str, Any], name: str, source: str) -> None:
+    """Checks shared by rods and tubes: inner diameter below the outer one, and exactly
+    one of shear modulus and Poisson ratio."""
+    if table["inner_diameter"] >= table["outer_diameter"]:
+        raise RobotFileError(
+            f"{source}: [{name}] inner_diameter = {table['inner_diameter']!r}: must be "
+            f"smaller than outer_diameter = {table['outer_diameter']!r}"
+        )
+    if (table["shear_modulus"] is None) == (table["poisson_ratio"] is None):
+        raise RobotFileError(
+            f"{source}: [{name}] shear_modulus: give exactly one of shear_modulus and "
+            "poisson_ratio"
+        )
+
+
 def rod_table(table: Any, name: str, source: str) -> dict[str, Any]:
     """Validate a `[rod]`-style table (also the `[backbone]` of a tendon robot)."""
     rod = check_table(table, ROD_KEYS, table=name, source=source)
-    if rod["inner_diameter"] >= rod["outer_diameter"]:
-        raise RobotFileError(
-            f"{source}: [{name}] inner_diameter = {rod['inner_diameter']!r}: must be "
-            f"smaller than outer_diameter = {rod['outer_diameter']!r}"
-        )
-    if (rod["shear_modulus"] is None) == (rod["poisson_ratio"] is None):
-        raise RobotFileError(
-            f"{source}: [{name}]: give exactly one of shear_modulus and poisson_ratio"
-        )
+    check_section_and_moduli(rod, name, source)
     sections = []
     total = 0.0
     for i, sec in enumerate(rod["sections"]):

@@ -887,18 +887,10 @@ def _precurvature_from_toml(table, where, source) -> AbstractPrecurvature:
 def tube_from_toml(table: Any, where: str, source: str) -> Tube:
     """One `[[tubes]]` table."""
     from .._schema import RobotFileError, check_table
+    from ..io import check_section_and_moduli
 
     t = check_table(table, _tube_keys(), table=where, source=source)
-    if t["inner_diameter"] >= t["outer_diameter"]:
-        raise RobotFileError(
-            f"{source}: [{where}] inner_diameter = {t['inner_diameter']!r}: must be smaller "
-            f"than outer_diameter = {t['outer_diameter']!r}"
-        )
-    if (t["shear_modulus"] is None) == (t["poisson_ratio"] is None):
-        raise RobotFileError(
-            f"{source}: [{where}] shear_modulus: give exactly one of shear_modulus and "
-            "poisson_ratio"
-        )
+    check_section_and_moduli(t, where, source)
     if (t["curvature"] is None) == (t["precurvature"] is None):
         raise RobotFileError(
             f"{source}: [{where}] curvature: give exactly one of curvature and "
