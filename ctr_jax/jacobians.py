@@ -202,9 +202,11 @@ def _bvp_fd(model, q, load, unknowns, integrator, newton, along, step, scheme):
     def bvp(th):
         qq, ld = unpack_parameters(th, load, n_q)
         # Each perturbed BVP is solved anew, warm-started from the base solution.
-        u, stats = shoot(model, qq, ld, unknowns, integrator, newton)
-        y_end, _, ys = integrate(model, integrator, u, qq, ld, dense=along)
-        return (ys if along else y_end), stats.converged
+        u, stats, y_end = shoot(model, qq, ld, unknowns, integrator, newton)
+        if along:
+            _, _, ys = integrate(model, integrator, u, qq, ld, dense=True)
+            return ys, stats.converged
+        return y_end, stats.converged
 
     # The base solution is the converged one; only the perturbed BVPs are solved.
     y_end, _, ys = integrate(model, integrator, unknowns, q, load, dense=along)
@@ -238,7 +240,7 @@ def _solve_stage(model, q, load, guess, integrator, newton, shooting):
     if shooting == "propagation":
         u, stats = shoot_propagated(*args, integrator, newton)
     else:
-        u, stats = shoot(*args, integrator, newton)
+        u, stats, _ = shoot(*args, integrator, newton)
     return _Solved(u, stats.converged, stats.residual_norm, stats.iterations)
 
 

@@ -345,3 +345,33 @@ def test_vmap_over_segment_orders():
     assert b.shape == (2, 7)
 
 
+
+
+# Random Table 5.1 actuations (uniform α) whose continuation from aligned tubes about
+# tube 1's angle meets a fold before the target: two tubes are nearly opposed.
+HARD = jnp.array([
+    [-2.67841865, -1.59337829, 0.46733106, -0.36478065, -0.22514744, -0.03677842],
+    [0.19706668, -2.25324171, 1.64920635, -0.32141989, -0.21811541, -0.03985456],
+    [0.32449577, -3.03086305, -1.58796567, -0.23784104, -0.17256996, -0.00559163],
+])
+
+
+class _OnePath(ConcentricTubeRobot):
+    """The free-space model with continuation about tube 1's angle only."""
+
+    @property
+    def num_homotopy_paths(self):
+        return 1
+
+
+def test_continuation_falls_back_to_other_paths():
+    one_path = _OnePath(*FREE._fields(), FREE.torsion_model)
+    for q in HARD:
+        sol = _solve(FREE, q)
+        assert bool(sol.converged), q
+        # A genuine equilibrium: zero twist at every tube's end, finite shape.
+        tau = np.asarray(FREE.torsion(sol))
+        assert np.all(np.isfinite(np.asarray(sol.position)))
+        assert abs(tau[-1, 0]) < 1e-8
+        # Continuation about tube 1 alone does not get there: the fallback is needed.
+        assert not bool(_solve(one_path, q).converged), q

@@ -238,3 +238,27 @@ def test_warm_start_converges_immediately():
     sol = cj.solve(ROD, load=load)
     again = cj.solve(ROD, load=load, guess=sol.unknowns)
     assert int(again.iterations) == 0 and bool(again.converged)
+
+
+def test_tip_only_solution_and_its_derivatives():
+    """`dense=False` returns base and tip from the shooting iterations themselves; the
+    tip and its derivatives equal those of the full solution."""
+    load = cj.Load(tip_force=[1.0, 0.3, -0.5])
+    full = cj.solve(ROD, load=load)
+    tip = cj.solve(ROD, load=load, dense=False)
+    assert tip.states.shape == (2, full.states.shape[1])
+    assert np.allclose(tip.s, [full.s[0], full.s[-1]])
+    assert np.allclose(tip.tip_position, full.tip_position, atol=1e-14)
+    assert np.allclose(tip.states[0], full.states[0], atol=1e-14)
+
+    def tip_of(force, dense):
+        return cj.solve(ROD, load=cj.Load(tip_force=force), dense=dense).tip_position
+
+    f = jnp.array([1.0, 0.3, -0.5])
+    d_full = jax.jacfwd(lambda x: tip_of(x, True))(f)
+    d_tip = jax.jacfwd(lambda x: tip_of(x, False))(f)
+    rev = jax.jacrev(lambda x: tip_of(x, False))(f)
+    assert np.allclose(d_tip, d_full, atol=1e-12)
+    assert np.allclose(rev, d_full, atol=1e-12)
+    assert np.allclose(d_tip, central_difference(lambda x: tip_of(x, False), f),
+                       rtol=1e-6, atol=1e-9)

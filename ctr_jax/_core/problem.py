@@ -118,12 +118,21 @@ class AbstractRobotModel(eqx.Module):
         return jnp.zeros(self.num_unknowns)
 
     def homotopy(
-        self, q: Actuation, load: Load, fraction
+        self, q: Actuation, load: Load, fraction, path=0
     ) -> tuple[Actuation, Load]:
         """The problem a fraction of the way from an easy one (`fraction = 0`) to the
         one asked for (`fraction = 1`); the solver follows it when Newton fails from the
-        given guess. Default: scale the external load, keep the actuation."""
+        given guess. `path` (a traced integer in `[0, num_homotopy_paths)`) picks one of
+        several such paths: when continuation along one fails (a fold: the branch
+        followed ends before the target), the solver starts again along the next.
+        Default: one path, scale the external load, keep the actuation."""
+        del path
         return q, load.scaled(fraction)
+
+    @property
+    def num_homotopy_paths(self) -> int:
+        """How many continuation paths `homotopy` offers (static). Default 1."""
+        return 1
 
     def default_actuation(self) -> Actuation:
         """The actuation used when none is given (the robot at rest)."""

@@ -47,11 +47,12 @@ class ShootingStats(eqx.Module):
 
 
 def _scaled_residual(model, integrator, q, load):
+    """`fn(unknowns) -> (scaled residual, distal state)`."""
     scale = model.residual_scale(q, load)
 
     def fn(unknowns):
         y_end, _, _ = integrate(model, integrator, unknowns, q, load)
-        return model.residual(y_end, q, load) / scale
+        return model.residual(y_end, q, load) / scale, y_end
 
     return fn
 
@@ -60,36 +61,45 @@ def _norm(r):
     return jnp.where(jnp.all(jnp.isfinite(r)), jnp.max(jnp.abs(r)), jnp.inf)
 
 
-def _newton_step(fn, x, max_backtracks):
+def _newton_step(fn, x, max_backtracks, tol):
     """One Newton step from `x` with a backtracking line search on the max-norm.
 
     The residual at `x` comes out of the same forward-mode pass as the Jacobian, and
     the line search tries λ = 1, 1/2, … in one loop, so the integration is traced
-    only twice here (compile time grows with every trace).
-    Returns (x_new, norm at x_new, norm at x, progressed)."""
-    J, r = jax.jacfwd(lambda u: (fn(u), fn(u)), has_aux=True)(x)
+    only twice here (compile time grows with every trace). When `x` already solves
+    the problem (norm ≤ `tol`) the line search does not run.
+    Returns (x_new, norm at x_new, distal state at x_new, norm at x, progressed)."""
+    J, (r, y) = jax.jacfwd(lambda u: (lambda out: (out[0], out))(fn(u)), has_aux=True)(x)
     nrm = _norm(r)
     dx = jnp.linalg.solve(J, -r)
     dx = jnp.where(jnp.all(jnp.isfinite(dx)), dx, 0.0)
 
     def bt_cond(c):
-        lam, n_new, k = c
-        return (n_new > (1.0 - 1e-4 * lam) * nrm) & (k <= max_backtracks)
+        lam, n_new, _, k = c
+        return (n_new > (1.0 - 1e-4 * lam) * nrm) & (k <= max_backtracks) & (nrm > tol)
 
     def bt_body(c):
-        lam, _, k = c
+        lam, _, _, k = c
         lam = jnp.where(k == 0, 1.0, 0.5 * lam)
-        return lam, _norm(fn(x + lam * dx)), k + 1
+        r_new, y_new = fn(x + lam * dx)
+        return lam, _norm(r_new), y_new, k + 1
 
-    lam, n_new, _ = jax.lax.while_loop(
-        bt_cond, bt_body, (jnp.ones((), x.dtype), jnp.asarray(jnp.inf, x.dtype), 0)
+    lam, n_new, y_new, _ = jax.lax.while_loop(
+        bt_cond, bt_body, (jnp.ones((), x.dtype), jnp.asarray(jnp.inf, x.dtype), y, 0)
     )
     accept = n_new < nrm
-    return jnp.where(accept, x + lam * dx, x), jnp.where(accept, n_new, nrm), nrm, accept
+    return (
+        jnp.where(accept, x + lam * dx, x),
+        jnp.where(accept, n_new, nrm),
+        jnp.where(accept, y_new, y),
+        nrm,
+        accept,
+    )
 
 
 class _State(eqx.Module):
     x: Array  # current iterate
+    y_end: Array  # distal state at x (of the problem at `target`)
     nrm: Array  # its scaled residual norm at the current target (inf: not yet known)
     target: Array  # fraction of the homotopy being solved now
     good: Array  # last fraction solved (-1: none yet)
@@ -98,6 +108,7 @@ class _State(eqx.Module):
     stage_iters: Array
     total_iters: Array
     continuing: Array  # False while on the direct attempt
+    path: Array  # which of the model's homotopy paths continuation follows
     done: Array
     converged: Array
 
@@ -109,8 +120,8 @@ def shoot(
     guess: Unknowns,
     integrator: AbstractIntegrator,
     newton: Newton,
-) -> tuple[Unknowns, ShootingStats]:
-    """Find $y_u(0)$ with $b = 0$.
+) -> tuple[Unknowns, ShootingStats, Array]:
+    """Find $y_u(0)$ with $b = 0$; returns `(unknowns, stats, distal state)`.
 
     Damped Newton from `guess`; if that stalls, continuation along `model.homotopy`
     from its easy end (fraction 0, cold guess) to the real problem, each stage
@@ -124,17 +135,21 @@ def shoot(
     tol = newton.tolerance(guess.dtype)
     dtype = guess.dtype
 
-    def fn_at(fraction):
-        q_f, load_f = model.homotopy(q, load, fraction)
+    def fn_at(fraction, path):
+        q_f, load_f = model.homotopy(q, load, fraction, path)
         return _scaled_residual(model, integrator, q_f, load_f)
 
+    def cold_guess(path):
+        return model.initial_guess(*model.homotopy(q, load, 0.0, path))
+
     fn_real = _scaled_residual(model, integrator, q, load)
-    r0 = fn_real(guess)
-    n0 = _norm(r0)
     one = jnp.ones((), dtype)
+    # The residual at the guess is first evaluated inside the first Newton step
+    # (with its Jacobian): a warm start pays for no separate integration.
     state = _State(
         x=guess,
-        nrm=n0,
+        y_end=jnp.full((model.num_states,), jnp.nan, dtype),
+        nrm=jnp.asarray(jnp.inf, dtype),
         target=one,
         good=-one,
         x_good=guess,
@@ -142,26 +157,27 @@ def shoot(
         stage_iters=jnp.asarray(0),
         total_iters=jnp.asarray(0),
         continuing=jnp.asarray(False),
-        done=n0 <= tol,
-        converged=n0 <= tol,
+        path=jnp.asarray(0),
+        done=jnp.asarray(False),
+        converged=jnp.asarray(False),
     )
     min_step = 1.0 / 1024.0
-    q0, load0 = model.homotopy(q, load, 0.0)
-    cold = model.initial_guess(q0, load0)
+    num_paths = model.num_homotopy_paths
 
     def cond(st):
         return ~st.done
 
     def body(st):
-        fn = fn_at(st.target)
-        x, nrm, nrm_before, progressed = _newton_step(fn, st.x, newton.max_backtracks)
+        fn = fn_at(st.target, st.path)
+        x, nrm, y_end, nrm_before, progressed = _newton_step(
+            fn, st.x, newton.max_backtracks, tol
+        )
         # A stage whose starting point already solves it (known only now, when the
-        # residual there was first evaluated) counts as solved without a step.
+        # residual there was first evaluated) counts as solved without a step, and
+        # not as an iteration.
         already = nrm_before <= tol
-        x = jnp.where(already, st.x, x)
-        nrm = jnp.where(already, nrm_before, nrm)
         stage_iters = st.stage_iters + 1
-        total = st.total_iters + 1
+        total = st.total_iters + jnp.where(already, 0, 1)
         solved = nrm <= tol
         failed = (~solved) & ((~progressed) | (stage_iters >= newton.max_steps))
         finished = solved & (st.target >= 1.0)
@@ -176,7 +192,14 @@ def shoot(
         new_step = jnp.where(
             advance, jnp.minimum(2.0 * st.step, 0.5), jnp.where(retreat, 0.25 * st.step, st.step)
         )
-        good = jnp.where(advance, st.target, st.good)
+        # Stages too short on this path: start again from fraction 0 along the next.
+        next_path = retreat & (new_step < min_step) & (st.path + 1 < num_paths)
+        path = jnp.where(next_path, st.path + 1, st.path)
+        cold = cold_guess(path)
+        new_step = jnp.where(next_path, 0.125, new_step)
+        retreat = retreat & ~next_path
+        start_cont = start_cont | next_path
+        good = jnp.where(advance, st.target, jnp.where(next_path, -1.0, st.good))
         x_good = jnp.where(advance, x, st.x_good)
         base = jnp.maximum(good, 0.0)
         target = jnp.where(
@@ -199,6 +222,7 @@ def shoot(
         done = finished | gave_up | out_of_budget
         return _State(
             x=x_next,
+            y_end=y_end,
             nrm=jnp.where(changed, jnp.inf, nrm),
             target=target,
             good=good,
@@ -207,17 +231,38 @@ def shoot(
             stage_iters=jnp.where(changed, 0, stage_iters),
             total_iters=total,
             continuing=st.continuing | start_cont,
+            path=path,
             done=done,
             converged=finished,
         )
 
     st = jax.lax.while_loop(cond, body, state)
     x = st.x
-    # Report the residual of the real problem at the returned iterate.
-    nrm = jax.lax.cond(st.converged, lambda: st.nrm, lambda: _norm(fn_real(x)))
-    return x, ShootingStats(
+
+    def recheck():
+        # Report the residual of the real problem at the returned iterate.
+        r, y_end = fn_real(x)
+        return _norm(r), y_end
+
+    nrm, y_end = jax.lax.cond(st.converged, lambda: (st.nrm, st.y_end), recheck)
+    stats = ShootingStats(
         converged=st.converged & (nrm <= tol), residual_norm=nrm, iterations=st.total_iters
     )
+    return x, stats, y_end
+
+
+def jvp_with_zero_tangents(fn, problem, t_problem):
+    """`jax.jvp(fn, (problem,), (t_problem,))` for a pytree `problem` whose tangents,
+    as `eqx.filter_custom_jvp` hands them over, are `None` for non-differentiated
+    leaves (zero tangents there; non-float leaves stay static)."""
+    diff, static = eqx.partition(problem, eqx.is_inexact_array)
+    t_diff = jax.tree.map(
+        lambda t, p: None if p is None else (jnp.zeros_like(p) if t is None else t),
+        t_problem,
+        diff,
+        is_leaf=lambda x: x is None,
+    )
+    return jax.jvp(lambda d: fn(eqx.combine(d, static)), (diff,), (t_diff,))
 
 
 @eqx.filter_custom_jvp
@@ -232,18 +277,7 @@ def _implicit_jvp(primals, tangents, *, residual):
     d\\theta$ (implicit function theorem), never through the Newton iterations."""
     unknowns, problem = primals
     _, t_problem = tangents
-    diff, static = eqx.partition(problem, eqx.is_inexact_array)
-    t_diff = jax.tree.map(
-        lambda t, p: None if p is None else (jnp.zeros_like(p) if t is None else t),
-        t_problem,
-        diff,
-        is_leaf=lambda x: x is None,
-    )
-
-    def b_of_theta(d):
-        return residual(unknowns, eqx.combine(d, static))
-
-    _, db = jax.jvp(b_of_theta, (diff,), (t_diff,))
+    _, db = jvp_with_zero_tangents(lambda p: residual(unknowns, p), problem, t_problem)
     B_u = jax.jacfwd(lambda u: residual(u, problem))(unknowns)
     return unknowns, -jnp.linalg.solve(B_u, db)
 

@@ -8,7 +8,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .._load import Load
 from .integrate import AbstractIntegrator, FixedStep, integrate
 from .problem import AbstractRobotModel
-from .shooting import Newton, implicit_unknowns, shoot
+from .shooting import Newton, implicit_unknowns, jvp_with_zero_tangents, shoot
 
 
 class Solution(eqx.Module):
@@ -21,7 +21,8 @@ class Solution(eqx.Module):
     **Fields:**
 
     - `s`: arc lengths of the output nodes, shape (nodes,). Each breakpoint appears
-      twice, before and after its transition.
+      twice, before and after its transition. With `solve(..., dense=False)` the nodes
+      are just the base and the tip.
     - `states`: the model state at the nodes, shape (nodes, state).
     - `position`: backbone positions, shape (nodes, 3), base frame.
     - `rotation`: material frames, shape (nodes, 3, 3).
@@ -42,6 +43,26 @@ class Solution(eqx.Module):
     iterations: Int[Array, ""]
 
 
+@eqx.filter_custom_jvp
+def _known_distal_state(y_end, problem, *, integrator):
+    """`y_end`, already computed, as the distal state of `problem`; its tangent is that
+    of integrating `problem` again."""
+    del problem, integrator
+    return y_end
+
+
+@_known_distal_state.def_jvp
+def _known_distal_state_jvp(primals, tangents, *, integrator):
+    _, problem = primals
+    _, t_problem = tangents
+
+    def distal(p):
+        m, q, load, unknowns = p
+        return integrate(m, integrator, unknowns, q, load)[0]
+
+    return jvp_with_zero_tangents(distal, problem, t_problem)
+
+
 DEFAULT_INTEGRATOR = FixedStep()
 DEFAULT_NEWTON = Newton()
 
@@ -56,6 +77,7 @@ def solve(
     integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
     newton: Newton = DEFAULT_NEWTON,
     throw: bool = False,
+    dense: bool = True,
 ) -> Solution:
     """Solve the static boundary-value problem of `model` by shooting.
 
@@ -71,6 +93,9 @@ def solve(
     - `newton`: [`Newton`][] settings (tolerance, iterations, continuation).
     - `throw`: raise a runtime error when the solve does not converge. Under `jax.vmap`
       keep it `False` (the default) and read `converged` per element.
+    - `dense`: return the solution at every integration node (default) or, with
+      `False`, at the base and the tip only: no integration beyond the shooting
+      iterations themselves, for real-time loops that need the tip (static).
 
     **Returns:** a [`Solution`][]. Derivatives of its fields with respect to the
     model's parameters, `q` and `load` are exact derivatives of the discretised
@@ -88,9 +113,20 @@ def solve(
         lambda x: jax.lax.stop_gradient(x) if eqx.is_array(x) else x,
         (model, q, load, guess),
     )
-    unknowns, stats = shoot(m0, q0, l0, g0, integrator, newton)
+    unknowns, stats, y_end = shoot(m0, q0, l0, g0, integrator, newton)
     unknowns = implicit_unknowns(model, q, load, unknowns, integrator)
-    _, s, states = integrate(model, integrator, unknowns, q, load, dense=True)
+    if dense:
+        _, s, states = integrate(model, integrator, unknowns, q, load, dense=True)
+    else:
+        # The distal state of the last Newton evaluation; derivatives by integrating
+        # again, only when differentiated.
+        y_end = _known_distal_state(
+            jax.lax.stop_gradient(y_end), (model, q, load, unknowns), integrator=integrator
+        )
+        y0 = model.initial_state(unknowns, q, load)
+        states = jnp.stack([y0, y_end])
+        s_break = model.breakpoints(q, load)
+        s = jnp.stack([s_break[0], s_break[-1]])
     position, rotation = jax.vmap(model.pose)(states)
     ok = stats.converged
     if throw:

@@ -95,6 +95,16 @@ class _Section(NamedTuple):
     uz: Array | None
 
 
+def _tsum(x):
+    """Sum over the (few, static) tubes written out: XLA on CPU does not fuse a
+    reduction with what follows it, and the vector fields are small enough that every
+    unfused kernel costs more than its arithmetic."""
+    total = x[0]
+    for i in range(1, x.shape[0]):
+        total = total + x[i]
+    return total
+
+
 def _opt(x, fn):
     return None if x is None else fn(x)
 
@@ -295,17 +305,29 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
             ok = ok & jnp.all(beta[:-1] <= beta[1:] + tol) & jnp.all(ends[:-1] >= ends[1:] - tol)
         return ok
 
-    def homotopy(self, q, load, fraction):
-        """Rotate the tubes from aligned (every $\\alpha_i = \\alpha_1$: for planar
-        precurvature all in one plane with zero torsion; fraction 0) to the asked-for
-        angles, with the load scaled alike. Relative angles are taken in
-        $(-\\pi, \\pi]$ (the same configuration, the shortest rotation)."""
+    def homotopy(self, q, load, fraction, path=0):
+        """Rotate the tubes from aligned (fraction 0: every tube at the base angle of a
+        reference tube; for planar precurvature all in one plane with zero torsion) to
+        the asked-for angles, with the load scaled alike. Angles relative to the
+        reference are taken in $(-\\pi, \\pi]$ (the same configuration, the shortest
+        rotation).
+
+        Paths differ in the reference tube: path 0 rotates the tubes about tube 1's
+        angle, path 1 about the outermost tube's, path $k \\ge 2$ about tube $k$'s. Where
+        two tubes are nearly opposed, the branch followed from one reference can fold
+        before the target while the one followed from another reaches it."""
         n = self.num_tubes
         alpha, beta = q[:n], q[n:]
-        rel = alpha - alpha[0]
+        order = jnp.asarray([0, n - 1, *range(1, n - 1)][:n])
+        a_ref = alpha[order[path]]
+        rel = alpha - a_ref
         rel = rel - 2.0 * jnp.pi * jnp.round(rel / (2.0 * jnp.pi))
-        alpha_f = alpha[0] + fraction * rel
+        alpha_f = a_ref + fraction * rel
         return jnp.concatenate([alpha_f, beta]), load.scaled(fraction)
+
+    @property
+    def num_homotopy_paths(self) -> int:
+        return self.num_tubes
 
     # --- geometry ------------------------------------------------------------------------
 
@@ -435,12 +457,12 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
 def _bending_sum(sec, c, s, mx=0.0, my=0.0):
     """$m + \\sum_j E_jI_j R_{\\theta_j} u^*_{j,xy}$ and $\\sum_j E_jI_j$ (eq. 3.56)."""
     if sec.uy is None:
-        ax = mx + jnp.sum(sec.EI * sec.ux * c)
-        ay = my + jnp.sum(sec.EI * sec.ux * s)
+        ax = mx + _tsum(sec.EI * sec.ux * c)
+        ay = my + _tsum(sec.EI * sec.ux * s)
     else:
-        ax = mx + jnp.sum(sec.EI * (c * sec.ux - s * sec.uy))
-        ay = my + jnp.sum(sec.EI * (s * sec.ux + c * sec.uy))
-    return ax, ay, jnp.sum(sec.EI)
+        ax = mx + _tsum(sec.EI * (c * sec.ux - s * sec.uy))
+        ay = my + _tsum(sec.EI * (s * sec.ux + c * sec.uy))
+    return ax, ay, _tsum(sec.EI)
 
 
 def _torsion_rate(sec, uix, uiy):
@@ -681,7 +703,7 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         dtau = dtau.at[0].add(-l_b[2] / sec.GJ[0])
         dtheta = jnp.where(sec.present, uiz - u1z, 0.0)
         if self.formulation == "moment":
-            mbz = jnp.sum(jnp.where(sec.present, sec.GJ * tau, 0.0))
+            mbz = _tsum(jnp.where(sec.present, sec.GJ * tau, 0.0))
             mx, my = xy[0], xy[1]
             # (-û1 m^b - ê3 R1^T n - R1^T l)_xy
             dmx = -(u1y * mbz - u1z * my) + n_b[1] - l_b[0]
@@ -714,9 +736,9 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         wx = uiy * kz - uiz * ky
         wy = uiz * kx - uix * kz
         bx, by = EI * ax + wx, EI * ay + wy
-        acc_x = jnp.sum(c * bx - sn * by)
-        acc_y = jnp.sum(sn * bx + c * by)
-        EI_sum = jnp.sum(EI)
+        acc_x = _tsum(c * bx - sn * by)
+        acc_y = _tsum(sn * bx + c * by)
+        EI_sum = _tsum(EI)
         return -jnp.stack([acc_x - n_b[1] + l_b[0], acc_y + n_b[0] + l_b[1]]) / EI_sum
 
     def jump(self, k, s, y, q, load):

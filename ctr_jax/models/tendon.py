@@ -474,9 +474,10 @@ class TendonRobot(AbstractRobotModel):
         del p0
         return jnp.concatenate([force, moment])
 
-    def homotopy(self, q, load, fraction):
+    def homotopy(self, q, load, fraction, path=0):
         """Continuation in tension and load (and the backbone's own weight): the
         fraction-0 problem is the unloaded, untensioned straight robot."""
+        del path
         scaled = load.scaled(fraction)
         weight = self.backbone.weight_per_length
         scaled = eqx.tree_at(
