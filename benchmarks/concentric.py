@@ -100,6 +100,9 @@ def _timeit(fn, *args, repeat=200):
 
 
 def warm_latency(steps):
+    """Median (and 10th/90th percentile) latency of warm-started solves along a
+    teleoperation-like path, with the full solution (`dense=True`) and with the tip
+    only (`dense=False`)."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -114,25 +117,30 @@ def warm_latency(steps):
     load = Load(tip_force=(0.0, 0.0, -0.4))
     out = {}
     for name, model, ld in (("free", free, Load()), ("loaded", loaded, load)):
-        f = eqx.filter_jit(lambda q, g: solve(model, q, ld, guess=g, integrator=integ))
-        start = f(q0, model.initial_guess(q0, ld))
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(q0 + dq, start.unknowns))
-        # Chain along a path: each solve starts from the previous one.
-        sol = start
-        q = q0
-        times = []
-        conv = 0
-        for _ in range(300):
-            q = q + dq
-            t0 = time.perf_counter()
-            sol = f(q, sol.unknowns)
-            jax.block_until_ready(sol)
-            times.append(time.perf_counter() - t0)
-            conv += bool(sol.converged)
-        times.sort()
-        out[name] = {"median_us": 1e6 * times[len(times) // 2], "converged": conv / 300,
-                     "iterations_last": int(sol.iterations)}
+        for dense in (True, False):
+            f = eqx.filter_jit(
+                lambda q, g: solve(model, q, ld, guess=g, integrator=integ, dense=dense)
+            )
+            sol = f(q0, model.initial_guess(q0, ld))
+            q = q0
+            for _ in range(5):  # compile and settle
+                q = q + dq
+                sol = jax.block_until_ready(f(q, sol.unknowns))
+            # Chain along a path: each solve starts from the previous one.
+            times, conv, iters = [], 0, 0
+            for _ in range(500):
+                q = q + dq
+                t0 = time.perf_counter()
+                sol = f(q, sol.unknowns)
+                jax.block_until_ready(sol)
+                times.append(time.perf_counter() - t0)
+                conv += bool(sol.converged)
+                iters += int(sol.iterations)
+            t = 1e6 * np.sort(times)
+            key = f"{name}, {'full solution' if dense else 'tip only'}"
+            out[key] = {"median_us": float(t[250]), "p10_us": float(t[50]),
+                        "p90_us": float(t[450]), "converged": conv / 500,
+                        "mean_iterations": iters / 500}
     return out
 
 
@@ -174,8 +182,16 @@ def main():
     ap.add_argument("--devices", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--only", choices=["accuracy", "warm", "batched"], default=None)
     ap.add_argument("--json", action="store_true", help="(internal) print JSON only")
+    ap.add_argument("--pin", action="store_true",
+                    help="(internal) run on one CPU core (the latency measurement)")
     args = ap.parse_args()
+    if args.pin:
+        # Before JAX starts its threads, so that they all inherit the affinity.
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     _setup()
+    if args.pin:
+        print(json.dumps(warm_latency(args.steps)))
+        return
     if args.json:  # the subprocess for one device count
         print(json.dumps(batched(args.batch, args.steps, args.devices[0])))
         return
@@ -183,7 +199,20 @@ def main():
         acc = accuracy([8, 16, 32])
         print("max tip error vs 256 steps/segment (m):", json.dumps(acc))
     if args.only in (None, "warm"):
-        print("warm chained solves:", json.dumps(warm_latency(args.steps)))
+        # Single solves are a few hundred microseconds of work; on two cores the hand-off
+        # between Python's thread and XLA's worker thread on the other core can cost as
+        # much again (a waking core). A real-time loop pins its process to one core, as
+        # this measurement does in a subprocess; the unpinned figures are shown too.
+        r = subprocess.run([sys.executable, __file__, "--pin", "--steps", str(args.steps)],
+                           capture_output=True, text=True, check=True)
+        pinned = json.loads(r.stdout.strip().splitlines()[-1])
+        unpinned = warm_latency(args.steps)
+        print(f"warm chained solves, {args.steps} RK4 steps per segment (microseconds)")
+        print(f"  {'case':30s} {'pinned median':>14s} {'p10':>6s} {'p90':>6s} "
+              f"{'unpinned median':>16s} {'iterations':>10s}")
+        for k, v in pinned.items():
+            print(f"  {k:30s} {v['median_us']:14.0f} {v['p10_us']:6.0f} {v['p90_us']:6.0f} "
+                  f"{unpinned[k]['median_us']:16.0f} {v['mean_iterations']:10.2f}")
     if args.only in (None, "batched"):
         for d in args.devices:
             env = dict(os.environ)

@@ -16,6 +16,7 @@ Compile time is reported apart from run time.
     python benchmarks/jacobians.py                     # ~15 minutes on 2 cores
     python benchmarks/jacobians.py --points 20 --integrators rk4
     python benchmarks/jacobians.py --out results/      # JSON + PNG there
+    python benchmarks/jacobians.py --pin               # one core (latency as deployed)
 """
 
 import argparse
@@ -143,7 +144,17 @@ def main():
     parser.add_argument("--step", type=float, default=0.01, help="mean step (m)")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     parser.add_argument("--latency-calls", type=int, default=200)
+    parser.add_argument(
+        "--pin",
+        action="store_true",
+        help="run on one CPU core: single calls of a few hundred microseconds otherwise "
+        "pay for waking XLA's worker thread on the other core",
+    )
     args = parser.parse_args()
+    if args.pin:  # before JAX starts its threads, so that they inherit it
+        import os
+
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
 
     import jax
     import jax.numpy as jnp
