@@ -9,6 +9,8 @@ Reports, for the free-space and the loaded model:
 - compile time (first call) apart from run time;
 - warm single-solve latency: each solve warm-started from the solution of a
   neighbouring configuration (a teleoperation-like path);
+- robustness: the fraction of cold solves of uniformly random actuations that
+  converge (every failure flagged);
 - cold batched throughput (vmapped `solve`, default cold guess) and the fraction
   converged, on one host device and, in a subprocess with
   `XLA_FLAGS=--xla_force_host_platform_device_count=2`, on two (`NamedSharding` on the
@@ -175,12 +177,45 @@ def batched(batch_sizes, steps, devices):
     return out
 
 
+def robustness(num, steps, chunk=500):
+    """Cold solves (default guess, default Newton with continuation) of `num` uniformly
+    random admissible actuations: the fraction converged, and that failures are
+    flagged (NaN shapes), for the free-space and the loaded model without load."""
+    import jax
+    import numpy as np
+
+    from ctr_jax import FixedStep, solve
+
+    free, loaded = _models()
+    integ = FixedStep(steps_per_segment=steps)
+    qs = random_actuations(loaded, num, seed=0)
+    out = {}
+    for name, model in (("free", free), ("loaded", loaded)):
+        fn = jax.jit(jax.vmap(lambda q: solve(model, q, integrator=integ, dense=False)))
+        ok, its, flagged = [], [], []
+        t0 = time.perf_counter()
+        for i in range(0, num, chunk):
+            sol = fn(qs[i : i + chunk])
+            c = np.asarray(sol.converged)
+            ok.append(c)
+            its.append(np.asarray(sol.iterations))
+            flagged.append(np.all(np.isnan(np.asarray(sol.tip_position))[~c]))
+        ok, its = np.concatenate(ok), np.concatenate(its)
+        out[name] = {"samples": num, "converged": float(ok.mean()),
+                     "failures": int((~ok).sum()), "failures_flagged": bool(all(flagged)),
+                     "mean_iterations": float(its.mean()), "max_iterations": int(its.max()),
+                     "wall_s": time.perf_counter() - t0}
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--batch", type=int, nargs="+", default=[1000, 10000])
     ap.add_argument("--steps", type=int, default=16)
     ap.add_argument("--devices", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--only", choices=["accuracy", "warm", "batched"], default=None)
+    ap.add_argument("--only", choices=["accuracy", "warm", "batched", "robustness"],
+                    default=None)
+    ap.add_argument("--robustness-samples", type=int, default=4000)
     ap.add_argument("--json", action="store_true", help="(internal) print JSON only")
     ap.add_argument("--pin", action="store_true",
                     help="(internal) run on one CPU core (the latency measurement)")
@@ -213,6 +248,9 @@ def main():
         for k, v in pinned.items():
             print(f"  {k:30s} {v['median_us']:14.0f} {v['p10_us']:6.0f} {v['p90_us']:6.0f} "
                   f"{unpinned[k]['median_us']:16.0f} {v['mean_iterations']:10.2f}")
+    if args.only in (None, "robustness"):
+        print("cold random solves:", json.dumps(robustness(args.robustness_samples,
+                                                            args.steps)))
     if args.only in (None, "batched"):
         for d in args.devices:
             env = dict(os.environ)
