@@ -61,40 +61,86 @@ def _norm(r):
     return jnp.where(jnp.all(jnp.isfinite(r)), jnp.max(jnp.abs(r)), jnp.inf)
 
 
-def _newton_step(fn, x, max_backtracks, tol):
-    """One Newton step from `x` with a backtracking line search on the max-norm.
+class _Trial(eqx.Module):
+    chord: Array  # False: backtracking along the Newton direction; True: chord step
+    lam: Array
+    direction: Array
+    base: Array  # the point the current direction starts from
+    base_norm: Array  # its norm (the line search's reference)
+    x: Array  # best point so far, its norm, residual and distal state
+    nrm: Array
+    r: Array
+    y: Array
+    k: Array  # trials made
+    done: Array
 
-    The residual at `x` comes out of the same forward-mode pass as the Jacobian, and
-    the line search tries λ = 1, 1/2, … in one loop, so the integration is traced
-    only twice here (compile time grows with every trace). When `x` already solves
-    the problem (norm ≤ `tol`) the line search does not run.
-    Returns (x_new, norm at x_new, distal state at x_new, norm at x, progressed)."""
+
+def _newton_step(fn, x, max_backtracks, tol):
+    """One Newton step from `x` with a backtracking line search on the max-norm, and a
+    chord correction when the step converged fast.
+
+    The residual at `x` comes out of the same forward-mode pass as the Jacobian. The
+    line search tries λ = 1, 1/2, … ; when the accepted point has cut the norm tenfold
+    (the quadratic regime) but is not yet converged, one more trial moves by
+    $-J^{-1} r$ with the same factorised Jacobian (a chord step, kept only if it lowers
+    the norm): a warm start then converges in one Jacobian instead of two. All trials
+    run in one loop, so the integration is traced only twice here (compile time grows
+    with every trace). When `x` already solves the problem (norm ≤ `tol`) no trial
+    runs. Returns (x_new, norm at x_new, distal state at x_new, norm at x, progressed)."""
     J, (r, y) = jax.jacfwd(lambda u: (lambda out: (out[0], out))(fn(u)), has_aux=True)(x)
     nrm = _norm(r)
-    dx = jnp.linalg.solve(J, -r)
-    dx = jnp.where(jnp.all(jnp.isfinite(dx)), dx, 0.0)
+    lu = jax.scipy.linalg.lu_factor(J)
 
-    def bt_cond(c):
-        lam, n_new, _, k = c
-        return (n_new > (1.0 - 1e-4 * lam) * nrm) & (k <= max_backtracks) & (nrm > tol)
+    def newton_direction(res):
+        d = jax.scipy.linalg.lu_solve(lu, -res)
+        return jnp.where(jnp.all(jnp.isfinite(d)), d, 0.0)
 
-    def bt_body(c):
-        lam, _, _, k = c
-        lam = jnp.where(k == 0, 1.0, 0.5 * lam)
-        r_new, y_new = fn(x + lam * dx)
-        return lam, _norm(r_new), y_new, k + 1
+    def body(t):
+        lam = jnp.where(t.chord | (t.k == 0), 1.0, 0.5 * t.lam)
+        trial = t.base + lam * t.direction
+        r_new, y_new = fn(trial)
+        n_new = _norm(r_new)
+        # Line search: Armijo-like decrease of the max-norm; chord: any decrease.
+        ok = jnp.where(t.chord, n_new < t.nrm, n_new <= (1.0 - 1e-4 * lam) * t.base_norm)
+        k = t.k + 1
+        # The last backtrack is kept if it lowers the norm at all.
+        last = (~t.chord) & (k > max_backtracks)
+        better = (ok | last) & (n_new < t.nrm)
+        x_b = jnp.where(better, trial, t.x)
+        n_b = jnp.where(better, n_new, t.nrm)
+        r_b = jnp.where(better, r_new, t.r)
+        y_b = jnp.where(better, y_new, t.y)
+        to_chord = (~t.chord) & ok & (n_new > tol) & (n_new < 0.1 * t.base_norm)
+        done = t.chord | (ok & ~to_chord) | last
+        return _Trial(
+            chord=t.chord | to_chord,
+            lam=lam,
+            direction=jnp.where(to_chord, newton_direction(r_new), t.direction),
+            base=jnp.where(to_chord, trial, t.base),
+            base_norm=t.base_norm,
+            x=x_b,
+            nrm=n_b,
+            r=r_b,
+            y=y_b,
+            k=k,
+            done=done,
+        )
 
-    lam, n_new, y_new, _ = jax.lax.while_loop(
-        bt_cond, bt_body, (jnp.ones((), x.dtype), jnp.asarray(jnp.inf, x.dtype), y, 0)
+    t0 = _Trial(
+        chord=jnp.asarray(False),
+        lam=jnp.ones((), x.dtype),
+        direction=newton_direction(r),
+        base=x,
+        base_norm=nrm,
+        x=x,
+        nrm=nrm,
+        r=r,
+        y=y,
+        k=jnp.asarray(0),
+        done=nrm <= tol,
     )
-    accept = n_new < nrm
-    return (
-        jnp.where(accept, x + lam * dx, x),
-        jnp.where(accept, n_new, nrm),
-        jnp.where(accept, y_new, y),
-        nrm,
-        accept,
-    )
+    t = jax.lax.while_loop(lambda t: ~t.done, body, t0)
+    return t.x, t.nrm, t.y, nrm, t.nrm < nrm
 
 
 class _State(eqx.Module):
