@@ -20,6 +20,7 @@ Compile time is reported apart from run time.
 """
 
 import argparse
+import importlib
 import json
 import time
 from pathlib import Path
@@ -163,7 +164,7 @@ def main():
     import equinox as eqx
 
     import ctr_jax as ctr
-    from ctr_jax import jacobians as jac
+    jac = importlib.import_module("ctr_jax.jacobians")  # the module
     from ctr_jax._core.sensitivity import shoot_propagated
     from ctr_jax._core.shooting import shoot
 
@@ -333,7 +334,7 @@ def main():
                     ts = []
                     for _ in range(20):
                         t = time.perf_counter()
-                        u, st = f(model, qa, ld, g0, integrator, newton)
+                        u, st = f(model, qa, ld, g0, integrator, newton)[:2]
                         jax.block_until_ready(u)
                         ts.append(time.perf_counter() - t)
                     shoots[f"{name}_{start}"] = {
@@ -384,7 +385,7 @@ def batched_throughput(model, Q, loads, solved, ok, integrator, newton, points):
     import jax
     import jax.numpy as jnp
 
-    from ctr_jax import jacobians as jac
+    jac = importlib.import_module("ctr_jax.jacobians")  # the module
 
     load_b = jax.tree.map(lambda *xs: jnp.stack(xs), *loads)
 
