@@ -375,3 +375,4 @@ def test_continuation_falls_back_to_other_paths():
         assert abs(tau[-1, 0]) < 1e-8
         # Continuation about tube 1 alone does not get there: the fallback is needed.
         assert not bool(_solve(one_path, q).converged), q
+

@@ -262,3 +262,22 @@ def test_tip_only_solution_and_its_derivatives():
     assert np.allclose(rev, d_full, atol=1e-12)
     assert np.allclose(d_tip, central_difference(lambda x: tip_of(x, False), f),
                        rtol=1e-6, atol=1e-9)
+
+
+def test_newton_step_chord_correction():
+    """Once a Newton step has cut the residual tenfold, the chord step with the same
+    Jacobian cuts it again: one iteration ends far below a plain Newton step."""
+    from ctr_jax._core.shooting import _newton_step, _norm, _scaled_residual
+
+    load = cj.Load(tip_force=[1.0, 0.0, -0.5])
+    near = cj.solve(ROD, load=cj.Load(tip_force=[1.1, 0.0, -0.5])).unknowns
+    fn = _scaled_residual(ROD, cj.FixedStep(), jnp.zeros(0), load)
+    r0 = fn(near)[0]
+    J = jax.jacfwd(lambda u: fn(u)[0])(near)
+    plain = _norm(fn(near - jnp.linalg.solve(J, r0))[0])
+    x1, n1, y1, n0, progressed = _newton_step(fn, near, 8, 1e-14)
+    assert bool(progressed) and float(n0) == float(_norm(r0))
+    assert float(plain) < 0.1 * float(n0), "the plain step is in the quadratic regime"
+    assert float(n1) < 0.1 * float(plain)
+    assert np.isclose(float(n1), float(_norm(fn(x1)[0])), rtol=1e-12, atol=0)
+    assert np.allclose(y1, fn(x1)[1], atol=1e-14)

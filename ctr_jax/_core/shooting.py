@@ -15,6 +15,13 @@ from .problem import AbstractRobotModel
 class Newton(eqx.Module):
     """Damped Newton settings for the shooting problem.
 
+    Each iteration: the Jacobian and residual from one forward-mode pass, a
+    backtracking line search on the max-norm of the scaled residual and, once a step has
+    cut that norm tenfold, one chord correction with the same factorised Jacobian.
+    When Newton from the guess fails and `continuation` is on, the solver follows the
+    model's homotopy from its easy end, along each of `model.num_homotopy_paths` paths
+    in turn until one reaches the problem asked for.
+
     **Arguments:**
 
     - `tol`: convergence threshold on the largest entry of the scaled residual
