@@ -2,52 +2,45 @@
 
 import importlib.metadata
 
-from . import (
-    _lie as lie,
-    analytic as analytic,
-    calibration as calibration,
-    equilibria as equilibria,
-    io as io,
-    workspace as workspace,
-)
-from ._core.integrate import (
-    AbstractIntegrator as AbstractIntegrator,
-    Adaptive as Adaptive,
-    FixedStep as FixedStep,
-    RK4 as RK4,
-    integrate as integrate,
-)
-from ._core.problem import AbstractRobotModel as AbstractRobotModel, Segment as Segment
+from . import _lie as lie
+from . import analytic as analytic
+from . import calibration as calibration
+from . import equilibria as equilibria
+from . import io as io
+from . import workspace as workspace
+from ._core.integrate import RK4 as RK4
+from ._core.integrate import AbstractIntegrator as AbstractIntegrator
+from ._core.integrate import Adaptive as Adaptive
+from ._core.integrate import FixedStep as FixedStep
+from ._core.integrate import integrate as integrate
+from ._core.problem import AbstractRobotModel as AbstractRobotModel
+from ._core.problem import Segment as Segment
 from ._core.shooting import Newton as Newton
-from ._core.solve import Solution as Solution, solve as solve
+from ._core.solve import Solution as Solution
+from ._core.solve import solve as solve
 from ._load import Load as Load
 from ._schema import RobotFileError as RobotFileError
+from .equilibria import find_equilibria as find_equilibria
+from .equilibria import follow_path as follow_path
 from .io import load_robot as load_robot
-from .equilibria import find_equilibria as find_equilibria, follow_path as follow_path
-from .jacobians import (
-    Jacobians as Jacobians,
-    jacobian_json as jacobian_json,
-    jacobians as jacobians,
-)
-from .models.concentric import (
-    AbstractConcentricTubeRobot as AbstractConcentricTubeRobot,
-    ConcentricTubeRobot as ConcentricTubeRobot,
-    ConstantPrecurvature as ConstantPrecurvature,
-    LoadedConcentricTubeRobot as LoadedConcentricTubeRobot,
-    PolynomialPrecurvature as PolynomialPrecurvature,
-    TabulatedPrecurvature as TabulatedPrecurvature,
-    Tube as Tube,
-    make_robot as concentric_tube_robot,
-)
+from .jacobians import Jacobians as Jacobians
+from .jacobians import jacobian_json as jacobian_json
+from .jacobians import jacobians as jacobians
+from .models.concentric import AbstractConcentricTubeRobot as AbstractConcentricTubeRobot
+from .models.concentric import ConcentricTubeRobot as ConcentricTubeRobot
+from .models.concentric import ConstantPrecurvature as ConstantPrecurvature
+from .models.concentric import LoadedConcentricTubeRobot as LoadedConcentricTubeRobot
+from .models.concentric import PolynomialPrecurvature as PolynomialPrecurvature
+from .models.concentric import TabulatedPrecurvature as TabulatedPrecurvature
+from .models.concentric import Tube as Tube
+from .models.concentric import make_robot as concentric_tube_robot
 from .models.rod import Rod as Rod
 from .models.tendon import TendonRobot as TendonRobot
-from .models.tendon_routes import (
-    AbstractRoute as AbstractRoute,
-    HelicalRoute as HelicalRoute,
-    PolynomialAngleRoute as PolynomialAngleRoute,
-    StraightRoute as StraightRoute,
-    TabulatedRoute as TabulatedRoute,
-)
+from .models.tendon_routes import AbstractRoute as AbstractRoute
+from .models.tendon_routes import HelicalRoute as HelicalRoute
+from .models.tendon_routes import PolynomialAngleRoute as PolynomialAngleRoute
+from .models.tendon_routes import StraightRoute as StraightRoute
+from .models.tendon_routes import TabulatedRoute as TabulatedRoute
 from .plot import plot_solution as plot_solution
 
 try:

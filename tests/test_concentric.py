@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import central_difference
 
 from ctr_jax import FixedStep, Load, Rod, solve
 from ctr_jax._schema import RobotFileError
@@ -21,8 +22,6 @@ from ctr_jax.models.concentric import (
     Tube,
     make_robot,
 )
-
-from helpers import central_difference
 
 ROBOTS = Path(__file__).resolve().parents[1] / "robots"
 
