@@ -344,7 +344,7 @@ def test_two_pass_equals_one_pass_and_keeps_failures(tmp_path):
     stays in place, flagged."""
     model = moment_rod(max_moment=0.3)
     load = ctr_jax.Load(tip_force=(0.4, 0.0, -0.4))
-    newton = ctr_jax.Newton(max_steps=3, max_total_steps=24)
+    newton = ctr_jax.Newton(max_steps=2, max_total_steps=16)
     n = 3 * CHUNK
     two = run(model, n, load=load, newton=newton, out=tmp_path / "ws")
     one = run(model, n, load=load, newton=newton, two_pass=False)
