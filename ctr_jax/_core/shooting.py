@@ -74,9 +74,8 @@ class _Trial(eqx.Module):
     direction: Array
     base: Array  # the point the current direction starts from
     base_norm: Array  # its norm (the line search's reference)
-    x: Array  # best point so far, its norm, residual and distal state
+    x: Array  # best point so far, its norm and distal state
     nrm: Array
-    r: Array
     y: Array
     k: Array  # trials made
     done: Array
@@ -115,7 +114,6 @@ def _newton_step(fn, x, max_backtracks, tol):
         better = (ok | last) & (n_new < t.nrm)
         x_b = jnp.where(better, trial, t.x)
         n_b = jnp.where(better, n_new, t.nrm)
-        r_b = jnp.where(better, r_new, t.r)
         y_b = jnp.where(better, y_new, t.y)
         to_chord = (~t.chord) & ok & (n_new > tol) & (n_new < 0.1 * t.base_norm)
         done = t.chord | (ok & ~to_chord) | last
@@ -127,7 +125,6 @@ def _newton_step(fn, x, max_backtracks, tol):
             base_norm=t.base_norm,
             x=x_b,
             nrm=n_b,
-            r=r_b,
             y=y_b,
             k=k,
             done=done,
@@ -141,7 +138,6 @@ def _newton_step(fn, x, max_backtracks, tol):
         base_norm=nrm,
         x=x,
         nrm=nrm,
-        r=r,
         y=y,
         k=jnp.asarray(0),
         done=nrm <= tol,
@@ -192,8 +188,6 @@ def shoot(
         q_f, load_f = model.homotopy(q, load, fraction, path)
         return _scaled_residual(model, integrator, q_f, load_f)
 
-    def cold_guess(path):
-        return model.initial_guess(*model.homotopy(q, load, 0.0, path))
 
     fn_real = _scaled_residual(model, integrator, q, load)
     one = jnp.ones((), dtype)
@@ -216,6 +210,10 @@ def shoot(
     )
     min_step = 1.0 / 1024.0
     num_paths = model.num_homotopy_paths
+    # The cold start of every path, computed once (the loop picks one by index).
+    cold_guesses = jnp.stack(
+        [model.initial_guess(*model.homotopy(q, load, 0.0, p)) for p in range(num_paths)]
+    )
 
     def cond(st):
         return ~st.done
@@ -248,7 +246,7 @@ def shoot(
         # Stages too short on this path: start again from fraction 0 along the next.
         next_path = retreat & (new_step < min_step) & (st.path + 1 < num_paths)
         path = jnp.where(next_path, st.path + 1, st.path)
-        cold = cold_guess(path)
+        cold = cold_guesses[path]
         new_step = jnp.where(next_path, 0.125, new_step)
         retreat = retreat & ~next_path
         start_cont = start_cont | next_path
