@@ -8,6 +8,9 @@ from . import calibration as calibration
 from . import equilibria as equilibria
 from . import io as io
 from . import workspace as workspace
+from ._cache import enable_compilation_cache as enable_compilation_cache
+from ._core.batch import BatchSolution as BatchSolution
+from ._core.batch import solve_batch as solve_batch
 from ._core.integrate import RK4 as RK4
 from ._core.integrate import AbstractIntegrator as AbstractIntegrator
 from ._core.integrate import Adaptive as Adaptive
@@ -42,6 +45,8 @@ from .models.tendon_routes import PolynomialAngleRoute as PolynomialAngleRoute
 from .models.tendon_routes import StraightRoute as StraightRoute
 from .models.tendon_routes import TabulatedRoute as TabulatedRoute
 from .plot import plot_solution as plot_solution
+from .realtime import RealtimeResult as RealtimeResult
+from .realtime import realtime_solver as realtime_solver
 
 try:
     __version__ = importlib.metadata.version("ctr_jax")
@@ -54,6 +59,7 @@ __all__ = [
     "AbstractRobotModel",
     "AbstractRoute",
     "Adaptive",
+    "BatchSolution",
     "ConcentricTubeRobot",
     "ConstantPrecurvature",
     "FixedStep",
@@ -65,6 +71,7 @@ __all__ = [
     "PolynomialAngleRoute",
     "PolynomialPrecurvature",
     "RK4",
+    "RealtimeResult",
     "RobotFileError",
     "Rod",
     "Segment",
@@ -77,6 +84,7 @@ __all__ = [
     "analytic",
     "calibration",
     "concentric_tube_robot",
+    "enable_compilation_cache",
     "equilibria",
     "find_equilibria",
     "follow_path",
@@ -87,6 +95,8 @@ __all__ = [
     "lie",
     "load_robot",
     "plot_solution",
+    "realtime_solver",
     "solve",
+    "solve_batch",
     "workspace",
 ]

@@ -92,7 +92,11 @@ def build_parser() -> argparse.ArgumentParser:
 def _configure_jax():
     import jax
 
+    from ._cache import enable_compilation_cache
+
     jax.config.update("jax_enable_x64", True)
+    # Compiled solvers are reused across command-line calls (CTR_JAX_NO_CACHE=1: off).
+    enable_compilation_cache()
 
 
 def _load_model(path):

@@ -20,14 +20,12 @@ the ordered-β set, which is not a box). User `bounds` must lie inside the model
 does not admit (`is_admissible`) are skipped, the stream continuing until the requested
 count is reached (a grid keeps only its admissible points). Every sample is admissible.
 
-**How they are solved.** In chunks of `chunk_size` samples by a jitted, vmapped call
-of [`ctr_jax.solve`][] compiled once (the last chunk is padded). Each chunk is split
-over all JAX devices along the batch axis (`jax.sharding.NamedSharding` over a 1-D
-mesh, `jax.shard_map`; the batch is padded to a multiple of the device count), so each
-device runs its own Newton iterations. Under `vmap` a batch iterates until its slowest
-sample is done, so by default a first pass runs Newton from the guess alone and only
-the failures are re-solved, batched together, with continuation (a second compiled
-call, made only when something fails; the results are those of a single pass).
+**How they are solved.** In chunks of `chunk_size` samples by
+[`ctr_jax.solve_batch`][]: Newton in short passes over the chunk, converged samples
+leaving between passes and the rest packed into smaller buckets (a few compiled
+shapes), then a warm start from the nearest converged neighbour and continuation for
+what is left. Each bucket is split over all JAX devices along the batch axis
+(`jax.shard_map` over a 1-D mesh; buckets are multiples of the device count).
 Samples that still do not converge are kept with `converged = False`, NaN tip pose and
 their residual; they are never dropped.
 
@@ -36,14 +34,10 @@ their residual; they are never dropped.
 - CPU cores: `XLA_FLAGS=--xla_force_host_platform_device_count=2` (set before JAX is
   imported) makes two CPU devices; `sample` uses all of them (or pass `devices=`).
 - A GPU: nothing to do; JAX's default devices are used.
-- Several hosts: start the same program on every host and call
-  `jax.distributed.initialize(coordinator_address=..., num_processes=...,
-  process_id=...)` (on SLURM or Cloud TPU, `jax.distributed.initialize()` with no
-  arguments) before anything else touches JAX. `jax.devices()` then lists the devices of
-  every host, the mesh spans them all, every process draws the same samples (same
-  seed), feeds its own devices and gathers the results, and only process 0 writes the
-  output folder, which must therefore be on storage process 0 can write. This path
-  follows JAX's multi-controller model but has only been run with one process.
+- Several hosts: not spread yet. Under `jax.distributed.initialize(...)` every
+  process draws the same samples (same seed), solves every chunk on its own local
+  devices, and only process 0 writes the output folder: correct, but no faster than
+  one host.
 
 **Output folder** (`out=`; every file opens without ctr-jax):
 
@@ -80,12 +74,12 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._core.integrate import AbstractIntegrator, integrate
+from ._core.batch import _mesh, solve_batch
+from ._core.integrate import AbstractIntegrator
 from ._core.problem import AbstractRobotModel
 from ._core.shooting import Newton
-from ._core.solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON, solve
+from ._core.solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON
 from ._load import Load
 from ._workspace_cli import add_workspace_parser, cmd_workspace
 from ._workspace_sequences import SCHEMES, UnitSequence, grid
@@ -321,147 +315,19 @@ def _check_samples(samples) -> int:
 # --- solving a chunk ---------------------------------------------------------------------
 
 
-_TRACE_COUNT = [0]  # times `_solve_chunk` was traced (tests check it compiles once)
-
-
-@eqx.filter_jit
-def _solve_chunk(model, q, load, integrator, newton, mesh):
-    """Solve every actuation of `q` (sharded on its first axis over `mesh`)."""
-    _TRACE_COUNT[0] += 1
-    params, static = eqx.partition((model, load, integrator, newton), eqx.is_array)
-
-    def local(params, q):
-        m, ld, integ, nt = eqx.combine(params, static)
-
-        def one(qi):
-            sol = solve(m, qi, ld, integrator=integ, newton=nt)
-            y_end, _, _ = integrate(m, integ, sol.unknowns, qi, ld)
-            last_tip, _ = m.pose(y_end)
-            return (
-                sol.tip_position,
-                sol.tip_rotation,
-                sol.converged,
-                sol.residual_norm,
-                sol.iterations,
-                last_tip,
-            )
-
-        return jax.vmap(one)(q)
-
-    spec = PartitionSpec(_BATCH)
-    return jax.shard_map(
-        local,
-        mesh=mesh,
-        in_specs=(PartitionSpec(), spec),
-        out_specs=spec,
-        check_vma=False,
-    )(params, q)
-
-
-def _mesh(devices) -> Mesh:
-    if devices is None:
-        devices = jax.devices()
-    elif isinstance(devices, (int, np.integer)):
-        available = jax.devices()
-        if not 1 <= devices <= len(available):
-            raise ValueError(
-                f"devices = {devices}: between 1 and {len(available)} devices are available"
-            )
-        devices = available[:devices]
-    devices = list(devices)
-    if not devices:
-        raise ValueError("devices: no devices given")
-    return Mesh(np.array(devices), (_BATCH,))
-
-
-def _to_host(x) -> np.ndarray:
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
-        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
-    return np.asarray(x)
-
-
 _RESULT_FIELDS = _FIELDS[2:]  # what a solve fills in
 
 
-def _first_pass_newton(newton: Newton) -> Newton | None:
-    """Newton from the guess only (no continuation), or None when `newton` has none."""
-    if not newton.continuation:
-        return None
-    return Newton(tol=newton.tol, max_steps=newton.max_steps,
-                  max_backtracks=newton.max_backtracks, continuation=False,
-                  max_total_steps=newton.max_steps)
-
-
-# Per-device batch limit on several CPU devices: larger batches have been seen to hang
-# XLA:CPU (jax 0.10, 2 host devices, 1024 samples per device; 768 ran).
-_CPU_MULTI_DEVICE_BATCH = 512
-
-
-class _ChunkSolver:
-    """Solves padded batches of actuations, sharded over `mesh`."""
-
-    def __init__(self, model, load, integrator, mesh):
-        self.model, self.load, self.integrator, self.mesh = model, load, integrator, mesh
-        self.sharding = NamedSharding(mesh, PartitionSpec(_BATCH))
-        devices = mesh.devices.size
-        on_cpu = mesh.devices.flat[0].platform == "cpu"
-        self.max_batch = (devices * _CPU_MULTI_DEVICE_BATCH if on_cpu and devices > 1
-                          else None)
-
-    def dispatch(self, q: np.ndarray, size: int, newton: Newton):
-        """Start solving the rows of `q` (padded to `size` by repeating the last row, a
-        real problem, so padding never fails oddly); returns a handle for `collect`."""
-        n = q.shape[0]
-        if self.max_batch is not None and size > self.max_batch:
-            pieces = [q[i: i + self.max_batch] for i in range(0, n, self.max_batch)]
-            return n, [self._call(p, self.max_batch, newton) for p in pieces]
-        return n, [self._call(q, size, newton)]
-
-    def _call(self, q, size, newton):
-        n = q.shape[0]
-        if size > n:
-            q = np.concatenate([q, np.repeat(q[-1:], size - n, axis=0)])
-        q = np.ascontiguousarray(q, dtype=jnp.result_type(float))
-        q_global = jax.make_array_from_callback(q.shape, self.sharding, lambda idx: q[idx])
-        return _solve_chunk(self.model, q_global, self.load, self.integrator, newton,
-                            self.mesh)
-
-    def collect(self, handle) -> dict[str, np.ndarray]:
-        n, outs = handle
-        fields = [np.concatenate([_to_host(out[i]) for out in outs])[:n] for i in range(6)]
-        tip, rot, ok, res, its, last = (np.array(x) for x in fields)
-        return {
-            "tip_position": tip,
-            "tip_rotation": rot,
-            "converged": ok.astype(bool),
-            "residual_norm": res,
-            "iterations": its.astype(np.int64),
-            "last_iterate_tip_position": last,
-        }
-
-
 class _Run:
-    """The chunk loop: a first pass over each chunk (Newton from the guess only), then
-    the failures of several chunks re-solved together with the full settings
-    (continuation), so that a few hard samples do not hold back whole chunks. A chunk is
-    final, and written, once its failures are retried."""
+    """The chunk loop: every chunk solved by [`ctr_jax.solve_batch`][] (which lets
+    converged samples leave and retries only the hard ones), then written."""
 
-    def __init__(self, solver, actuations, chunk, newton, two_pass, num_devices, write,
+    def __init__(self, model, load, integrator, newton, mesh, actuations, chunk, write,
                  bar):
-        self.solver, self.actuations, self.chunk = solver, actuations, chunk
-        self.newton = newton
-        self.first = _first_pass_newton(newton) if two_pass else None
-        # Batches are padded to a multiple of the device count. Small chunks retry at
-        # their own size (one shape less to compile), large ones a quarter of it.
-        self.batch = num_devices * math.ceil(chunk / num_devices)
-        self.retry_size = (self.batch if chunk <= 256 else
-                           num_devices * math.ceil(chunk / 4 / num_devices))
+        self.model, self.load, self.integrator, self.newton = model, load, integrator, newton
+        self.devices = list(mesh.devices.flat)
+        self.actuations, self.chunk = actuations, chunk
         self.write, self.bar = write, bar
-        self.held: dict[int, dict[str, np.ndarray]] = {}  # chunks awaiting retries
-        self.waiting: dict[int, int] = {}
-        self.queue: list[tuple[int, int]] = []  # (chunk, row) to retry
         self.solved = 0
 
     def chunk_actuations(self, k):
@@ -469,51 +335,23 @@ class _Run:
         stop = min(start + self.chunk, self.actuations.shape[0])
         return start, stop, self.actuations[start:stop]
 
-    def dispatch(self, k):
+    def dispatch(self, k) -> dict[str, np.ndarray]:
         _, _, q = self.chunk_actuations(k)
-        return self.solver.dispatch(q, self.batch, self.first or self.newton)
+        sol = solve_batch(self.model, q, self.load, integrator=self.integrator,
+                          newton=self.newton, devices=self.devices)
+        return {name: np.array(getattr(sol, name)) for name in _RESULT_FIELDS}
 
     def run(self, todo: list[int]) -> None:
-        # One chunk in flight at a time: dispatching the next one before collecting
-        # this one would hide only the file writes (milliseconds), and several programs
-        # competing for XLA's CPU thread pool is a pattern with known hangs.
         for k in todo:
             start, stop, q = self.chunk_actuations(k)
             data = {"index": np.arange(start, stop, dtype=np.int64),
                     "actuation": np.array(q, dtype=float)}
-            data.update(self.solver.collect(self.dispatch(k)))
-            failed = np.flatnonzero(~data["converged"]) if self.first is not None else []
-            self.held[k] = data
-            self.waiting[k] = len(failed)
-            self.queue.extend((k, int(r)) for r in failed)
-            self.retry(final=False)
-            self.release()
-        self.retry(final=True)
-        self.release()
-
-    def retry(self, final: bool) -> None:
-        # Retry when a batch is full, when too many chunks wait (so a kill loses
-        # little), and at the end.
-        while self.queue and (final or len(self.queue) >= self.retry_size
-                              or len(self.held) > 4):
-            batch, self.queue = self.queue[: self.retry_size], self.queue[self.retry_size:]
-            q = np.stack([self.held[k]["actuation"][r] for k, r in batch])
-            out = self.solver.collect(self.solver.dispatch(q, self.retry_size, self.newton))
-            for j, (k, r) in enumerate(batch):
-                for name in _RESULT_FIELDS:
-                    self.held[k][name][r] = out[name][j]
-                self.waiting[k] -= 1
-
-    def release(self) -> None:
-        for k in sorted(self.held):
-            if self.waiting[k] == 0:
-                data = self.held.pop(k)
-                del self.waiting[k]
-                self.write(k, data)
-                n = data["index"].shape[0]
-                self.solved += n
-                self.bar.update(n)
-                _on_chunk_written(k)
+            data.update(self.dispatch(k))
+            data["iterations"] = data["iterations"].astype(np.int64)
+            self.write(k, data)
+            self.solved += stop - start
+            self.bar.update(stop - start)
+            _on_chunk_written(k)
 
 
 @eqx.filter_jit
@@ -811,7 +649,6 @@ def sample(
     devices=None,
     integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
     newton: Newton = DEFAULT_NEWTON,
-    two_pass: bool = True,
     plot: bool = True,
     robot_file=None,
 ) -> WorkspaceResult:
@@ -840,11 +677,6 @@ def sample(
     - `quiet`: no progress bar whatever `progress` says.
     - `devices`: JAX devices to shard over (a list, or a count); default all.
     - `integrator`, `newton`: solver settings, as for [`ctr_jax.solve`][].
-    - `two_pass`: solve every sample first by Newton from the guess alone (at most
-      `newton.max_steps` iterations), then re-solve only the failures with the full
-      `newton` settings (continuation), batched together: the same results, without a
-      few hard samples holding back whole chunks (under `vmap` a batch iterates until
-      its slowest element is done). No effect when `newton.continuation` is off.
     - `plot`: with `out`, also write `workspace.png`.
     - `robot_file`: recorded in the manifest (the command line passes its path).
 
@@ -912,8 +744,7 @@ def sample(
         if writer:
             _write_chunk(out_path, k, data)
 
-    solver = _ChunkSolver(model, load, integrator, mesh)
-    loop = _Run(solver, actuations, chunk, newton, two_pass, num_devices, write, bar)
+    loop = _Run(model, load, integrator, newton, mesh, actuations, chunk, write, bar)
     t0 = time.perf_counter()
     try:
         loop.run(todo)

@@ -111,7 +111,7 @@ def test_torsion_boundary_conditions(free_solution):
         last = np.nonzero(mask[:, i])[0][-1]
         assert abs(sol.s[last] - ends[i]) < 1e-12, f"tube {i + 1} ends at beta + L"
         assert abs(GJ[i] * tau[last, i]) < 1e-10, f"axial moment at the end of tube {i + 1}"
-    psi0 = np.asarray(sol.states[0, 12:15])
+    psi0 = np.asarray(FREE.tube_angles(sol)[0])
     np.testing.assert_allclose(psi0, Q[:3] - Q[3:] * tau[0], atol=1e-14,
                                err_msg="psi_i(0) = alpha_i - beta_i u_iz(0)")
     # Free space: the tubes' axial moments cancel everywhere (no external moment).
@@ -310,7 +310,7 @@ def test_comparison_models(free_solution):
     a = _solve(none, Q)
     b = _solve(trans, Q)
     assert bool(a.converged) and bool(b.converged)
-    np.testing.assert_allclose(a.states[:, 12:15], np.broadcast_to(Q[:3], (a.s.shape[0], 3)),
+    np.testing.assert_allclose(none.tube_angles(a), np.broadcast_to(Q[:3], (a.s.shape[0], 3)),
                                atol=1e-14, err_msg="bending-only angles")
     # Three different predictions of the tip.
     tips = [free_solution.tip_position, a.tip_position, b.tip_position]

@@ -24,6 +24,7 @@ import pytest
 
 import ctr_jax
 from ctr_jax import AbstractRobotModel, workspace
+from ctr_jax._core import batch
 from ctr_jax._workspace_sequences import halton, sobol
 from ctr_jax.io import load_robot
 
@@ -172,9 +173,9 @@ def test_tip_moment_gives_circular_arcs():
     """A tip moment perpendicular to the rod bends it into a circular arc of curvature
     $|M|/EI$: the tip lies at chord $2\\sin(\\kappa\\ell/2)/\\kappa$ from the base."""
     model = moment_rod()
-    before = workspace._TRACE_COUNT[0]
+    before = batch._TRACES[0]
     result = run(model, 3 * CHUNK + 3, scheme="sobol")  # 4 chunks, the last one padded
-    assert workspace._TRACE_COUNT[0] - before <= 1, "the chunk solver compiles once"
+    assert batch._TRACES[0] - before <= 2, "one compiled pass per bucket size"
     assert result.num_samples == 3 * CHUNK + 3
     assert result.converged.all(), "every moment-actuated sample converges"
     np.testing.assert_array_equal(result.index, np.arange(result.num_samples))
@@ -338,23 +339,34 @@ def test_failures_are_flagged_not_dropped(tmp_path):
                                atol=1e-12, err_msg="a rod without load is straight")
 
 
-def test_two_pass_equals_one_pass_and_keeps_failures(tmp_path):
+def test_tight_budget_keeps_failures_in_place(tmp_path):
     """Under a tip force with a tight Newton budget some samples converge and some do
-    not; retrying the failures apart (two passes) changes no result, and every failure
-    stays in place, flagged."""
+    not: every converged sample is a root (a single solve from its unknowns agrees to
+    the last digit and needs no iteration), every failure stays in place, flagged."""
     model = moment_rod(max_moment=0.3)
-    load = ctr_jax.Load(tip_force=(0.4, 0.0, -0.4))
-    newton = ctr_jax.Newton(max_steps=2, max_total_steps=16)
+    load = ctr_jax.Load(tip_force=(3.0, 0.0, -3.0))
+    newton = ctr_jax.Newton(max_steps=2, continuation=False)
     n = 3 * CHUNK
-    two = run(model, n, load=load, newton=newton, out=tmp_path / "ws")
-    one = run(model, n, load=load, newton=newton, two_pass=False)
-    assert 0 < two.converged.sum() < n, "a mix of converged and failed samples"
-    assert_same(two, one, "two passes against one")
-    assert_same(workspace.load_workspace(tmp_path / "ws"), one, "two passes on disk")
-    failed = ~two.converged
-    assert np.isnan(two.tip_position[failed]).all(), "no tip reported for a failure"
-    assert np.isfinite(two.tip_position[~failed]).all()
-    assert np.all(two.residual_norm[failed] > 1e-10), "failures keep their residual"
+    res = run(model, n, load=load, newton=newton, out=tmp_path / "ws")
+    assert 0 < res.converged.sum() < n, "a mix of converged and failed samples"
+    assert_same(workspace.load_workspace(tmp_path / "ws"), res, "the run on disk")
+    failed = ~res.converged
+    assert np.isnan(res.tip_position[failed]).all(), "no tip reported for a failure"
+    assert np.all(res.residual_norm[failed] > 1e-10), "failures keep their residual"
+    ok = np.flatnonzero(res.converged)
+    # The workspace solves chunk by chunk with `solve_batch`.
+    chunks = [ctr_jax.solve_batch(model, res.actuation[k: k + CHUNK], load,
+                                  integrator=INTEGRATOR, newton=newton, devices=1)
+              for k in range(0, n, CHUNK)]
+    np.testing.assert_array_equal(np.concatenate([c.converged for c in chunks]),
+                                  res.converged, "the workspace's solver")
+    unknowns = np.concatenate([c.unknowns for c in chunks])
+    again = jax.vmap(lambda q, u: ctr_jax.solve(model, q, load, guess=u, dense=False,
+                                                integrator=INTEGRATOR))(
+        jnp.asarray(res.actuation[ok]), jnp.asarray(unknowns[ok]))
+    assert bool(np.all(again.converged)) and int(np.max(again.iterations)) == 0
+    np.testing.assert_allclose(again.tip_position, res.tip_position[ok], atol=1e-15,
+                               err_msg="a converged sample's tip is that of its root")
     summary = json.loads((tmp_path / "ws" / "summary.json").read_text())
     assert summary["failed"] == int(failed.sum())
     assert summary["failure_rate"] == pytest.approx(failed.mean())

@@ -105,6 +105,11 @@ def _tsum(x):
     return total
 
 
+def _first(n):
+    """The one-hot vector $e_1$ over the tubes (tube 1 takes axial external moments)."""
+    return np.arange(n) == 0
+
+
 def _opt(x, fn):
     return None if x is None else fn(x)
 
@@ -360,7 +365,7 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         their stiffnesses and $u^*(s)$."""
         n = self.num_tubes
         ends, trans = self.tube_ends(q), self.tube_transitions(q)
-        present = (s_mid < ends).at[0].set(True)
+        present = (s_mid < ends) | _first(n)
         curved = (s_mid > trans) & present
         EI_all = self.bending_stiffness
         GJ = self.torsional_stiffness
@@ -436,6 +441,14 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
             ],
         }
 
+    def tube_angles(self, solution) -> Float[Array, "nodes tubes"]:
+        """Each tube's angle about the backbone tangent at the nodes (rad, in
+        $(-\\pi, \\pi]$): $\\psi_i$ relative to the Bishop frame in the free-space model,
+        $\\theta_i$ relative to tube 1 in the loaded model."""
+        n = self.num_tubes
+        cs = solution.states[:, self._angle_slice()]
+        return jnp.arctan2(cs[:, n:], cs[:, :n])
+
     def torsion(self, solution) -> Float[Array, "nodes tubes"]:
         """Elastic twist $\\tau_i = u_{iz} - u^*_{iz}$ of every tube at the nodes (1/m)."""
         return solution.states[:, self._torsion_slice()]
@@ -476,9 +489,12 @@ def _torsion_rate(sec, uix, uiy):
 class ConcentricTubeRobot(AbstractConcentricTubeRobot):
     """The free-space concentric-tube model (eqs. 3.19–3.25).
 
-    State $y = [p, R_B, \\psi_1 \\dots \\psi_n, \\tau_1 \\dots \\tau_n, e_2 \\dots e_n]$
-    (11 + 3n): backbone position, Bishop frame $R_B$ ($u_{Bz} = 0$), each tube's angle
-    $\\psi_i$ about the tangent relative to $R_B$, its twist $\\tau_i$, and the exposed
+    State $y = [p, R_B, \\cos\\psi_1 \\dots \\cos\\psi_n, \\sin\\psi_1 \\dots \\sin\\psi_n,
+    \\tau_1 \\dots \\tau_n, e_2 \\dots e_n]$ (11 + 4n): backbone position, Bishop frame
+    $R_B$ ($u_{Bz} = 0$), the cosine and sine of each tube's angle $\\psi_i$ about the
+    tangent relative to $R_B$ (carried as states, $(\\cos\\psi)' = -\\sin\\psi\\,\\psi'$ and
+    $(\\sin\\psi)' = \\cos\\psi\\,\\psi'$: a float64 sine costs a hundred multiplications on
+    CPU, and the vector field needs only these), its twist $\\tau_i$, and the exposed
     lengths $e_i$ of tubes 2…n ($e_i' = 1$ while present; for plots and masks):
 
     $$\\psi_i' = \\tau_i + u^*_{iz},\\quad \\tau_i' = \\frac{E_iI_i}{G_iJ_i}
@@ -508,17 +524,17 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
 
     @property
     def num_states(self) -> int:
-        return 11 + 3 * self.num_tubes
+        return 11 + 4 * self.num_tubes
 
     @property
     def num_unknowns(self) -> int:
         return self.num_tubes
 
     def _angle_slice(self):
-        return slice(12, 12 + self.num_tubes)
+        return slice(12, 12 + 2 * self.num_tubes)
 
     def _torsion_slice(self):
-        return slice(12 + self.num_tubes, 12 + 2 * self.num_tubes)
+        return slice(12 + 2 * self.num_tubes, 12 + 3 * self.num_tubes)
 
     def initial_state(self, unknowns, q, load):
         alpha, beta = self.split_actuation(q)
@@ -526,15 +542,16 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
         psi0 = alpha if self.torsion_model == "none" else alpha - beta * tau0
         exposed = jnp.zeros(self.num_tubes - 1, psi0.dtype)
         return jnp.concatenate(
-            [self.base_position, self.base_rotation.reshape(9), psi0, tau0, exposed]
+            [self.base_position, self.base_rotation.reshape(9), jnp.cos(psi0),
+             jnp.sin(psi0), tau0, exposed]
         )
 
     def vector_field(self, s, y, q, load, segment: Segment):
         n = self.num_tubes
         R = y[3:12].reshape(3, 3)
-        psi, tau = y[12 : 12 + n], y[12 + n : 12 + 2 * n]
+        c, sn = y[12 : 12 + n], y[12 + n : 12 + 2 * n]
+        tau = y[12 + 2 * n : 12 + 3 * n]
         sec = self._section(q, s, segment.midpoint)
-        c, sn = jnp.cos(psi), jnp.sin(psi)
         ax, ay, EI_sum = _bending_sum(sec, c, sn)
         ubx, uby = ax / EI_sum, ay / EI_sum
         uix = c * ubx + sn * uby
@@ -549,19 +566,19 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
             dpsi = uz + jnp.zeros_like(tau)
         dpsi = jnp.where(sec.present, dpsi, 0.0)
         dR = _r_hat_u(R, ubx, uby, None)
-        return jnp.concatenate([R[:, 2], dR, dpsi, dtau, self._exposed_rates(sec)])
+        return jnp.concatenate(
+            [R[:, 2], dR, -sn * dpsi, c * dpsi, dtau, self._exposed_rates(sec)]
+        )
 
     def residual(self, y_end, q, load):
-        n = self.num_tubes
-        return self.torsional_stiffness * y_end[12 + n : 12 + 2 * n]
+        return self.torsional_stiffness * y_end[self._torsion_slice()]
 
     def residual_scale(self, q, load):
         return jnp.full(self.num_tubes, self.moment_scale())
 
     def pose(self, y):
         R_B = y[3:12].reshape(3, 3)
-        psi1 = y[12]
-        return y[:3], R_B @ _rot_z(jnp.cos(psi1), jnp.sin(psi1))
+        return y[:3], R_B @ _rot_z(y[12], y[12 + self.num_tubes])
 
     def with_torsion_model(self, torsion_model: TorsionModel) -> "ConcentricTubeRobot":
         """The same robot under another torsion model of 3.3."""
@@ -575,11 +592,13 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
 class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
     """The externally loaded concentric-tube model (eq. 3.58; eqs. 5.17–5.21).
 
-    State $y = [p, R_1, n, m^b_x, m^b_y, \\tau_1 \\dots \\tau_n, \\theta_1 \\dots
-    \\theta_n, e_2 \\dots e_n]$ (16 + 3n): position, tube 1's material frame, internal
-    force (base frame), the bending part of the total moment in tube 1's frame, each
-    tube's twist, its angle $\\theta_i$ relative to tube 1 ($\\theta_1 \\equiv 0$), and
-    the exposed lengths $e_i$ ($e_i' = 1$ while tube $i$ is present). With
+    State $y = [p, R_1, n, m^b_x, m^b_y, \\tau_1 \\dots \\tau_n, \\cos\\theta_1 \\dots
+    \\cos\\theta_n, \\sin\\theta_1 \\dots \\sin\\theta_n, e_2 \\dots e_n]$ (16 + 4n):
+    position, tube 1's material frame, internal force (base frame), the bending part of
+    the total moment in tube 1's frame, each tube's twist, the cosine and sine of its
+    angle $\\theta_i$ relative to tube 1 ($\\theta_1 \\equiv 0$; carried as states since
+    the vector field needs only them and a float64 sine is costly on CPU), and the
+    exposed lengths $e_i$ ($e_i' = 1$ while tube $i$ is present). With
 
     $$u_{1,xy} = \\frac{1}{EI}\\Big(m^b_{xy} + \\sum_j R_{\\theta_j} E_jI_j u^*_{j,xy}\\Big),
     \\quad u_{i,xy} = R_{\\theta_i}^T u_{1,xy},\\quad u_{iz} = \\tau_i + u^*_{iz}$$
@@ -617,7 +636,7 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
 
     @property
     def num_states(self) -> int:
-        return 16 + 3 * self.num_tubes
+        return 16 + 4 * self.num_tubes
 
     @property
     def num_unknowns(self) -> int:
@@ -627,7 +646,11 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         return slice(17, 17 + self.num_tubes)
 
     def _angle_slice(self):
-        return slice(17 + self.num_tubes, 17 + 2 * self.num_tubes)
+        return slice(17 + self.num_tubes, 17 + 3 * self.num_tubes)
+
+    def _cos_sin(self, y):
+        n = self.num_tubes
+        return y[17 + n : 17 + 2 * n], y[17 + 2 * n : 17 + 3 * n]
 
     def free_space(self, torsion_model: TorsionModel = "full") -> ConcentricTubeRobot:
         """The same robot under the free-space model (eqs. 3.19–3.25)."""
@@ -646,14 +669,14 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
 
     # --- the problem -------------------------------------------------------------------
 
-    def _m_to_u(self, mxy, theta, sec):
-        """eq. 3.56: $u_{1,xy}$ from $m^b_{xy}$."""
-        ax, ay, EI_sum = _bending_sum(sec, jnp.cos(theta), jnp.sin(theta), mxy[0], mxy[1])
+    def _m_to_u(self, mxy, c, sn, sec):
+        """eq. 3.56: $u_{1,xy}$ from $m^b_{xy}$ ($c, s$: cosines and sines of θ)."""
+        ax, ay, EI_sum = _bending_sum(sec, c, sn, mxy[0], mxy[1])
         return jnp.stack([ax, ay]) / EI_sum
 
-    def _u_to_m(self, u1xy, theta, sec):
+    def _u_to_m(self, u1xy, c, sn, sec):
         """Inverse of eq. 3.56."""
-        ax, ay, EI_sum = _bending_sum(sec, jnp.cos(theta), jnp.sin(theta))
+        ax, ay, EI_sum = _bending_sum(sec, c, sn)
         return jnp.stack([EI_sum * u1xy[0] - ax, EI_sum * u1xy[1] - ay])
 
     def initial_state(self, unknowns, q, load):
@@ -663,9 +686,10 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         a1 = alpha[0] - beta[0] * tau0[0]
         R0 = self.base_rotation @ _rot_z(jnp.cos(a1), jnp.sin(a1))
         theta0 = alpha - alpha[0] - (beta * tau0 - beta[0] * tau0[0])
+        c0, s0 = jnp.cos(theta0), jnp.sin(theta0)
         if self.formulation == "curvature":
             b = self.breakpoints(q, load)
-            xy0 = self._m_to_u(xy0, theta0, self._section(q, b[0], 0.5 * (b[0] + b[1])))
+            xy0 = self._m_to_u(xy0, c0, s0, self._section(q, b[0], 0.5 * (b[0] + b[1])))
         return jnp.concatenate(
             [
                 self.base_position,
@@ -673,7 +697,8 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
                 self._proximal_force(q, load),
                 xy0,
                 tau0,
-                theta0,
+                c0,
+                s0,
                 jnp.zeros(n - 1, theta0.dtype),
             ]
         )
@@ -684,9 +709,8 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         nf = y[12:15]
         xy = y[15:17]
         tau = y[17 : 17 + n]
-        theta = y[17 + n : 17 + 2 * n]
+        c, sn = self._cos_sin(y)
         sec = self._section(q, s, segment.midpoint)
-        c, sn = jnp.cos(theta), jnp.sin(theta)
         if self.formulation == "moment":
             ax, ay, EI_sum = _bending_sum(sec, c, sn, xy[0], xy[1])
             u1x, u1y = ax / EI_sum, ay / EI_sum
@@ -700,7 +724,8 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         n_b = _rt_v(R, nf)
         dtau = _torsion_rate(sec, uix, uiy)
         l_b = _rt_v(R, load.distributed_moment)
-        dtau = dtau.at[0].add(-l_b[2] / sec.GJ[0])
+        # Scatters (`.at[0].add`) do not fuse on CPU: add a one-hot vector instead.
+        dtau = dtau - _first(n) * (l_b[2] / sec.GJ[0])
         dtheta = jnp.where(sec.present, uiz - u1z, 0.0)
         if self.formulation == "moment":
             mbz = _tsum(jnp.where(sec.present, sec.GJ * tau, 0.0))
@@ -714,7 +739,7 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
                                        n_b, l_b)
         dR = _r_hat_u(R, u1x, u1y, u1z)
         return jnp.concatenate(
-            [R[:, 2], dR, -load.distributed_force, dxy, dtau, dtheta,
+            [R[:, 2], dR, -load.distributed_force, dxy, dtau, -sn * dtheta, c * dtheta,
              self._exposed_rates(sec)]
         )
 
@@ -743,14 +768,14 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
 
     def jump(self, k, s, y, q, load):
         n = self.num_tubes
-        theta = y[17 + n : 17 + 2 * n]
+        c, sn = self._cos_sin(y)
         mxy = y[15:17]
         if self.formulation == "curvature":
             # u_1xy jumps where the section changes; m^b_xy is continuous.
             b = self.breakpoints(q, load)
             before = self._section(q, s, 0.5 * (b[k - 1] + b[k]))
             after = self._section(q, s, 0.5 * (b[k] + b[k + 1]))
-            mxy = self._u_to_m(mxy, theta, before)
+            mxy = self._u_to_m(mxy, c, sn, before)
         R = y[3:12].reshape(3, 3)
         nf = y[12:15]
         tau = y[17 : 17 + n]
@@ -765,25 +790,24 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
             nf = nf - force
             mb = _rt_v(R, moment)
             mxy = mxy - mb[:2]
-            tau = tau.at[0].add(-mb[2] / self.torsional_stiffness[0])
+            tau = tau - _first(n) * (mb[2] / self.torsional_stiffness[0])
         if self.formulation == "curvature":
-            mxy = self._m_to_u(mxy, theta, after)
+            mxy = self._m_to_u(mxy, c, sn, after)
         return jnp.concatenate([y[:12], nf, mxy, tau, y[17 + n :]])
 
     def _end_mxy(self, y_end, q, load):
         if self.formulation == "moment":
             return y_end[15:17]
-        n = self.num_tubes
         b = self.breakpoints(q, load)
         sec = self._section(q, b[-1], 0.5 * (b[-2] + b[-1]))
-        return self._u_to_m(y_end[15:17], y_end[17 + n : 17 + 2 * n], sec)
+        return self._u_to_m(y_end[15:17], *self._cos_sin(y_end), sec)
 
     def residual(self, y_end, q, load):
         n = self.num_tubes
         R = y_end[3:12].reshape(3, 3)
         tau = y_end[17 : 17 + n]
         L_b = _rt_v(R, load.tip_moment)
-        torsion = (self.torsional_stiffness * tau).at[0].add(-L_b[2])
+        torsion = self.torsional_stiffness * tau - _first(n) * L_b[2]
         bending = self._end_mxy(y_end, q, load) - L_b[:2]
         return jnp.concatenate([torsion, bending])
 

@@ -1,0 +1,538 @@
+"""Batched solves that do each sample's work, not the worst sample's.
+
+Under `jax.vmap` a `while_loop` runs until its slowest element is done: a batch of
+random cold solves, most of which converge in five Newton iterations, pays for the one
+that needs a hundred and fifty. [`solve_batch`][] instead runs Newton in short passes of
+a fixed number of iterations over the batch. Between passes the host looks at which
+samples have converged, takes them out, and packs the rest into the smallest of a few
+bucket sizes (a few compiled shapes, not one per count). What Newton cannot solve from
+the guess is warm-started from the nearest converged sample in actuation space, and
+only what is left after that goes through the full solver with continuation
+([`ctr_jax.solve`][], vmapped, in small buckets).
+
+Every iteration of a pass costs the same for every sample: one forward-mode pass that
+gives the residual and its Jacobian at the trial point. A trial that does not lower the
+residual enough is not kept, and the next iteration tries half the step (a line search
+spread over iterations), so no sample pays for another's backtracks.
+"""
+
+import dataclasses
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
+from jaxtyping import Array, Bool, Float, Int
+
+from .._load import Load
+from .integrate import AbstractIntegrator, integrate
+from .problem import AbstractRobotModel
+from .shooting import Newton
+from .solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON
+
+_BATCH = "batch"
+
+
+class BatchSolution(eqx.Module):
+    """The solutions of a batch, as NumPy arrays in the order of the actuations.
+
+    **Fields:**
+
+    - `tip_position` (N, 3), `tip_rotation` (N, 3, 3): the distal pose, NaN where the
+      sample did not converge.
+    - `unknowns` (N, n_u): $y_u(0)$ (the last iterate where not converged; use it to
+      warm-start).
+    - `converged` (N,), `residual_norm` (N,, scaled, dimensionless; the residual at the
+      returned unknowns, evaluated there), `iterations` (N,): Newton iterations in all
+      phases (each one residual and Jacobian evaluation).
+    - `last_iterate_tip_position` (N, 3): the tip of the last iterate (the tip where
+      converged; where not, only a place to mark the failure at).
+    - `phase` (N,): how the sample was solved: 0 Newton from the guess, 1 Newton from
+      the nearest converged neighbour, 2 the full solver with continuation, −1 not
+      converged.
+    """
+
+    tip_position: np.ndarray
+    tip_rotation: np.ndarray
+    unknowns: np.ndarray
+    converged: np.ndarray
+    residual_norm: np.ndarray
+    iterations: np.ndarray
+    last_iterate_tip_position: np.ndarray
+    phase: np.ndarray
+
+    @property
+    def num_samples(self) -> int:
+        return int(self.converged.shape[0])
+
+
+class _Iterate(eqx.Module):
+    """Per-sample Newton state carried between iterations and passes."""
+
+    x: Float[Array, " u"]  # best point so far
+    r: Float[Array, " u"]  # its scaled residual
+    nrm: Float[Array, ""]  # the residual's max-norm
+    y: Float[Array, " state"]  # its distal state
+    H: Float[Array, "u u"]  # approximate inverse Jacobian at x
+    direction: Float[Array, " u"]  # -H r
+    lam: Float[Array, ""]  # step length of the next trial
+    evaluated: Bool[Array, ""]  # x has been evaluated (r, nrm, y are valid)
+    iterations: Int[Array, ""]  # evaluations after the one at the guess
+    converged: Bool[Array, ""]
+    stuck: Bool[Array, ""]  # this pass's line search ran out of halvings
+
+
+def _start(guess, num_states):
+    dtype = guess.dtype
+    nu = guess.shape[0]
+    return _Iterate(
+        x=guess,
+        r=jnp.full((nu,), jnp.inf, dtype),
+        nrm=jnp.asarray(jnp.inf, dtype),
+        y=jnp.full((num_states,), jnp.nan, dtype),
+        H=jnp.zeros((nu, nu), dtype),
+        direction=jnp.zeros_like(guess),
+        lam=jnp.ones((), dtype),
+        evaluated=jnp.asarray(False),
+        iterations=jnp.asarray(0, jnp.int32),
+        converged=jnp.asarray(False),
+        stuck=jnp.asarray(False),
+    )
+
+
+def _norm(r):
+    return jnp.where(jnp.all(jnp.isfinite(r)), jnp.max(jnp.abs(r)), jnp.inf)
+
+
+def _finite_or_zero(a):
+    return jnp.where(jnp.all(jnp.isfinite(a)), a, 0.0)
+
+
+def _pass_one(model, integrator, q, load, it: _Iterate, iterations, tol, max_backtracks):
+    """One pass for one sample: the residual and its Jacobian at the best point (one
+    forward-mode integration), then `iterations - 1` trials that each cost one plain
+    integration, with Broyden's ("good") update of the inverse Jacobian after every
+    accepted trial and a halving of the step after every rejected one."""
+    scale = model.residual_scale(q, load)
+
+    def fn(u):
+        y_end, _, _ = integrate(model, integrator, u, q, load)
+        r = model.residual(y_end, q, load) / scale
+        return r, y_end
+
+    J, (r, y) = jax.jacfwd(lambda u: (lambda out: (out[0], out))(fn(u)), has_aux=True)(it.x)
+    H = _finite_or_zero(jnp.linalg.inv(J))
+    nrm = _norm(r)
+    fresh = _Iterate(
+        x=it.x,
+        r=r,
+        nrm=nrm,
+        y=y,
+        H=H,
+        direction=-H @ r,
+        lam=jnp.ones_like(it.lam),
+        evaluated=jnp.asarray(True),
+        iterations=it.iterations + jnp.where(it.evaluated, 1, 0),
+        converged=nrm <= tol,
+        stuck=~jnp.isfinite(nrm),
+    )
+
+    def trial(_, st):
+        x_t = st.x + st.lam * st.direction
+        r_t, y_t = fn(x_t)
+        n_t = _norm(r_t)
+        lam_next = 0.5 * st.lam
+        out_of_halvings = lam_next < 0.5**max_backtracks
+        accept = (n_t <= (1.0 - 1e-4 * st.lam) * st.nrm) | (out_of_halvings & (n_t < st.nrm))
+        # Broyden: H += (s - H dr) s^T H / (s^T H dr).
+        s_ = x_t - st.x
+        dr = r_t - st.r
+        Hdr = st.H @ dr
+        denom = s_ @ Hdr
+        ok = jnp.abs(denom) > 1e-300
+        H_new = st.H + jnp.outer(s_ - Hdr, s_ @ st.H) / jnp.where(ok, denom, 1.0)
+        H_new = jnp.where(ok & jnp.all(jnp.isfinite(H_new)), H_new, st.H)
+        new = _Iterate(
+            x=jnp.where(accept, x_t, st.x),
+            r=jnp.where(accept, r_t, st.r),
+            nrm=jnp.where(accept, n_t, st.nrm),
+            y=jnp.where(accept, y_t, st.y),
+            H=jnp.where(accept, H_new, st.H),
+            direction=jnp.where(accept, _finite_or_zero(-H_new @ r_t), st.direction),
+            lam=jnp.where(accept, 1.0, lam_next),
+            evaluated=st.evaluated,
+            iterations=st.iterations + 1,
+            converged=accept & (n_t <= tol),
+            stuck=(~accept) & out_of_halvings,
+        )
+        finished = st.converged | st.stuck
+        return jax.tree.map(lambda a, b: jnp.where(finished, a, b), st, new)
+
+    out = jax.lax.fori_loop(1, iterations, trial, fresh)
+    # A sample that had converged before this pass is left as it was.
+    return jax.tree.map(lambda a, b: jnp.where(it.converged, a, b), it, out)
+
+
+_TRACES = [0]  # times a Newton pass was traced (tests check the compiled shapes)
+
+
+@eqx.filter_jit
+def _newton_pass(model, integrator, q, load, its, *, iterations, tol, max_backtracks, mesh):
+    """One pass over every sample of a bucket (sharded over `mesh` along the batch
+    axis)."""
+    _TRACES[0] += 1
+    params, static = eqx.partition((model, integrator), eqx.is_array)
+
+    def local(params, q, load, its):
+        m, integ = eqx.combine(params, static)
+
+        def one(qi, li, it):
+            return _pass_one(m, integ, qi, li, it, iterations, tol, max_backtracks)
+
+        return jax.vmap(one)(q, load, its)
+
+    spec = PartitionSpec(_BATCH)
+    return jax.shard_map(
+        local,
+        mesh=mesh,
+        in_specs=(PartitionSpec(), spec, spec, spec),
+        out_specs=spec,
+        check_vma=False,
+    )(params, q, load, its)
+
+
+@eqx.filter_jit
+def _homotopy(model, q, load, fraction, path):
+    """The homotopy problems of every sample (fraction per sample, path static)."""
+    return jax.vmap(lambda qi, li, f: model.homotopy(qi, li, f, path))(q, load, fraction)
+
+
+@eqx.filter_jit
+def _guesses(model, q, load):
+    return jax.vmap(model.initial_guess)(q, load)
+
+
+@eqx.filter_jit
+def _poses(model, y):
+    return jax.vmap(model.pose)(y)
+
+
+def _mesh(devices) -> Mesh:
+    if devices is None:
+        devices = jax.local_devices()
+    elif isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+        available = jax.local_devices()
+        if not 1 <= devices <= len(available):
+            raise ValueError(
+                f"devices = {devices}: between 1 and {len(available)} devices are available"
+            )
+        devices = available[:devices]
+    devices = list(devices)
+    if not devices:
+        raise ValueError("devices: no devices given")
+    return Mesh(np.array(devices), (_BATCH,))
+
+
+def _bucket_sizes(largest, smallest, num_devices):
+    """`largest`, `largest / 4`, … down to `smallest` (rounded up to multiples of the
+    device count): few shapes, since every one is compiled."""
+    sizes, b = [], largest
+    while b >= smallest:
+        sizes.append(num_devices * math.ceil(b / num_devices))
+        b //= 4
+    return sorted(set(sizes))
+
+
+def _pick(sizes, n):
+    for b in sizes:
+        if b >= n:
+            return b
+    return sizes[-1]
+
+
+def _take(tree, rows):
+    return jax.tree.map(lambda a: a[rows], tree)
+
+
+def _angle_period(model):
+    """Which actuators are angles (period 2π) for the neighbour search: those whose
+    bounds span [−π, π]."""
+    if model.num_actuators == 0:
+        return np.zeros(0, bool), np.ones(0)
+    try:
+        lo, hi = (np.asarray(b, dtype=float) for b in model.actuation_bounds())
+    except NotImplementedError:
+        return np.zeros(model.num_actuators, bool), np.ones(model.num_actuators)
+    width = hi - lo
+    periodic = np.isclose(width, 2.0 * np.pi) & np.isclose(lo, -np.pi)
+    return periodic, np.where(width > 0, width, 1.0)
+
+
+def nearest_neighbours(model, q_from, q_to):
+    """Index into `q_to` of the nearest actuation to each row of `q_from`, in
+    actuation space scaled by the actuation bounds (angles compared modulo 2π)."""
+    periodic, width = _angle_period(model)
+    a = np.asarray(q_from, float)[:, None, :]
+    b = np.asarray(q_to, float)[None, :, :]
+    best = np.empty(a.shape[0], np.int64)
+    step = max(1, 2_000_000 // max(1, b.shape[1] * a.shape[2]))
+    for i in range(0, a.shape[0], step):
+        d = a[i: i + step] - b
+        d = np.where(periodic, (d + np.pi) % (2.0 * np.pi) - np.pi, d) / width
+        best[i: i + step] = np.argmin(np.sum(d * d, axis=-1), axis=1)
+    return best
+
+
+def _batch_load(load, n):
+    """A load with a leading batch axis of size `n` (a single load is repeated)."""
+    if load is None:
+        load = Load()
+    if not isinstance(load, Load):
+        raise TypeError(f"load must be a ctr_jax.Load, got {type(load).__name__}")
+    ndim = jnp.ndim(load.tip_force)
+    if ndim == 1:
+        return jax.tree.map(lambda a: np.broadcast_to(np.asarray(a), (n, *np.shape(a))), load)
+    if ndim == 2 and load.tip_force.shape[0] == n:
+        return jax.tree.map(np.asarray, load)
+    raise ValueError(
+        f"load: tip_force has shape {jnp.shape(load.tip_force)}; a batched load needs a "
+        f"leading axis of the batch size {n} on every field"
+    )
+
+
+class _Passes:
+    """Runs Newton phases on sets of rows, bucketed and sharded."""
+
+    def __init__(self, model, integrator, newton, mesh, sizes, pass_iterations, tol):
+        self.model, self.integrator, self.newton, self.mesh = model, integrator, newton, mesh
+        self.sizes, self.pass_iterations, self.tol = sizes, pass_iterations, tol
+
+    def run(self, q, load, start):
+        """Newton on the problems `(q[i], load[i])` from `start[i]`; returns the final
+        `_Iterate` of every row as NumPy arrays."""
+        n = q.shape[0]
+        ns = self.model.num_states
+        state = jax.tree.map(np.array, jax.vmap(lambda g: _start(g, ns))(jnp.asarray(start)))
+        if n == 0:
+            return state
+        active = np.arange(n)
+        nrm_before = state.nrm.copy()
+        budget = 3 * self.newton.max_steps
+        largest = self.sizes[-1]
+        while active.size:
+            for lo in range(0, active.size, largest):
+                part = active[lo: lo + largest]
+                b = _pick(self.sizes, part.size)
+                idx = np.concatenate([part, np.repeat(part[-1:], b - part.size)])
+                out = _newton_pass(
+                    self.model, self.integrator, jnp.asarray(q[idx]),
+                    jax.tree.map(lambda a: jnp.asarray(a[idx]), load),
+                    jax.tree.map(lambda a: jnp.asarray(a[idx]), state),
+                    iterations=self.pass_iterations, tol=self.tol,
+                    max_backtracks=self.newton.max_backtracks, mesh=self.mesh,
+                )
+                for field in dataclasses.fields(state):
+                    getattr(state, field.name)[part] = np.asarray(getattr(out, field.name))[
+                        : part.size
+                    ]
+            progressed = state.nrm < nrm_before
+            nrm_before = state.nrm.copy()
+            finished = state.converged | ~progressed | (state.iterations >= budget)
+            active = active[~finished[active]]
+        return state
+
+
+def _continuation(passes, model, q, load, rows):
+    """Follow every homotopy path of the model for `rows`, all at once: stages of
+    adaptive length from fraction 0 (the easy problem, cold guess) to 1, each stage a
+    Newton phase warm-started from the last solved one. Returns (solved rows, their
+    unknowns at fraction 1, evaluations used per row)."""
+    solved_rows, solved_x = [], []
+    evaluations = np.zeros(q.shape[0], np.int64)
+    todo = rows
+    min_step = 1.0 / 1024.0
+    for path in range(model.num_homotopy_paths):
+        if not todo.size:
+            break
+        m = todo.size
+        q_t, load_t = q[todo], _take(load, todo)
+
+        def problem(fraction):
+            qf, lf = _homotopy(model, jnp.asarray(q_t), jax.tree.map(jnp.asarray, load_t),
+                               jnp.asarray(fraction, q.dtype), path)
+            return np.asarray(qf), jax.tree.map(np.asarray, lf)
+
+        q0, l0 = problem(np.zeros(m))
+        st = passes.run(q0, l0, np.asarray(_guesses(model, jnp.asarray(q0),
+                                                    jax.tree.map(jnp.asarray, l0))))
+        evaluations[todo] += st.iterations + 1
+        alive = st.converged.copy()
+        good = np.zeros(m)
+        x_good = st.x.copy()
+        step = np.full(m, 0.125)
+        while np.any(alive & (good < 1.0)):
+            act = np.flatnonzero(alive & (good < 1.0))
+            target = np.minimum(good[act] + step[act], 1.0)
+            qf, lf = problem(np.where(alive & (good < 1.0), np.minimum(good + step, 1.0),
+                                      good))
+            st = passes.run(qf[act], _take(lf, act), x_good[act])
+            evaluations[todo[act]] += st.iterations + 1
+            ok = st.converged
+            good[act[ok]] = target[ok]
+            x_good[act[ok]] = st.x[ok]
+            step[act[ok]] = np.minimum(2.0 * step[act[ok]], 0.5)
+            step[act[~ok]] *= 0.25
+            alive[act[~ok & (step[act] < min_step)]] = False
+        done = alive & (good >= 1.0)
+        solved_rows.append(todo[done])
+        solved_x.append(x_good[done])
+        todo = todo[~done]
+    if solved_rows:
+        return np.concatenate(solved_rows), np.concatenate(solved_x), evaluations
+    return np.zeros(0, np.int64), np.zeros((0, model.num_unknowns)), evaluations
+
+
+def solve_batch(
+    model: AbstractRobotModel,
+    q,
+    load: Load | None = None,
+    *,
+    guess=None,
+    integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
+    newton: Newton = DEFAULT_NEWTON,
+    devices=None,
+    pass_iterations: int = 6,
+    max_bucket: int = 128,
+    min_bucket: int = 16,
+    neighbours: bool = True,
+) -> BatchSolution:
+    """Solve `model` at every row of `q`: thousands of configurations a second.
+
+    Newton runs in passes over the batch: each pass evaluates the residual and its
+    Jacobian at every sample's best point (one forward-mode integration), then takes up
+    to `pass_iterations` − 1 quasi-Newton steps (Broyden's update of the inverse
+    Jacobian; one plain integration each, a rejected step halved at the next one).
+    Converged samples leave between passes and the rest are packed into the smallest
+    bucket that holds them (`max_bucket`, `max_bucket / 4`, … down to `min_bucket`
+    samples per device: a few compiled shapes; batches of 64–128 per device run fastest
+    on CPU, larger ones fall out of cache). A sample leaves its phase unconverged when
+    a pass does not lower its residual or after 3 × `newton.max_steps` evaluations.
+    Samples that this does not solve from the guess are warm-started from the nearest
+    converged sample (in actuation space, scaled by the actuation bounds;
+    `neighbours=False` skips this phase). What is left follows the model's homotopy
+    (`model.homotopy`, every path in turn, when `newton.continuation`), batched the
+    same way: stages of adaptive length from the easy problem, each a Newton phase
+    warm-started from the last. Each phase may find another equilibrium than another
+    would: every one reported is a root of the discretised problem asked for, its
+    residual evaluated at the returned unknowns.
+
+    Not jittable (the host packs the buckets); the solves themselves are compiled once
+    per bucket size and run on every device in `devices` (default all; a count or a
+    list), the batch split along its axis.
+
+    **Arguments:**
+
+    - `model`: any [`AbstractRobotModel`][].
+    - `q`: actuations, shape (N, model.num_actuators).
+    - `load`: one [`Load`][] for every sample, or a batched one (every field with a
+      leading axis of size N); default none.
+    - `guess`: initial unknowns, shape (N, model.num_unknowns); default the model's
+      cold guess.
+    - `integrator`, `newton`: as for [`ctr_jax.solve`][] (`newton.tol`,
+      `newton.max_steps`, `newton.max_backtracks` and `newton.continuation` apply).
+    - `devices`, `pass_iterations`, `max_bucket`, `min_bucket`, `neighbours`: see above.
+
+    **Returns:** a [`BatchSolution`][] of NumPy arrays.
+    """
+    q = np.asarray(q, dtype=jnp.result_type(float))
+    nq = model.num_actuators
+    if q.ndim != 2 or q.shape[1] != nq:
+        raise ValueError(
+            f"q must have shape (N, {nq}) (one actuation per row), got {q.shape}"
+        )
+    if not np.all(np.isfinite(q)):
+        raise ValueError("q: every actuation must be finite")
+    for name, value in (("pass_iterations", pass_iterations), ("max_bucket", max_bucket),
+                        ("min_bucket", min_bucket)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if min_bucket > max_bucket:
+        raise ValueError(f"min_bucket = {min_bucket} > max_bucket = {max_bucket}")
+    n = q.shape[0]
+    load = _batch_load(load, n)
+    mesh = _mesh(devices)
+    ndev = mesh.devices.size
+    nu = model.num_unknowns
+    dtype = q.dtype
+    tol = newton.tolerance(dtype)
+    if guess is None:
+        guess = np.array(_guesses(model, jnp.asarray(q), jax.tree.map(jnp.asarray, load)))
+    else:
+        guess = np.asarray(guess, dtype=dtype)
+        if guess.shape != (n, nu):
+            raise ValueError(f"guess must have shape ({n}, {nu}), got {guess.shape}")
+
+    x = guess.copy()
+    y = np.full((n, model.num_states), np.nan, dtype)
+    nrm = np.full(n, np.inf, dtype)
+    iters = np.zeros(n, np.int64)
+    converged = np.zeros(n, bool)
+    phase = np.full(n, -1, np.int64)
+    if n == 0:
+        return _result(model, x, y, nrm, iters, converged, phase)
+    sizes = _bucket_sizes(ndev * max_bucket, ndev * min(min_bucket, max_bucket), ndev)
+    passes = _Passes(model, integrator, newton, mesh, sizes, pass_iterations, tol)
+
+    def newton_phase(rows, start, label):
+        st = passes.run(q[rows], _take(load, rows), start)
+        iters[rows] += st.iterations + (1 if label else 0)
+        ok = st.converged
+        # Failures keep their last iterate and residual unless a later phase solves them.
+        better = ok | ~converged[rows]
+        r = rows[better]
+        x[r], y[r], nrm[r] = st.x[better], st.y[better], st.nrm[better]
+        converged[rows[ok]] = True
+        phase[rows[ok]] = label
+
+    newton_phase(np.arange(n), guess, 0)
+
+    if neighbours and np.any(converged) and not np.all(converged):
+        failed, solved = np.flatnonzero(~converged), np.flatnonzero(converged)
+        near = solved[nearest_neighbours(model, q[failed], q[solved])]
+        newton_phase(failed, x[near], 1)
+
+    if newton.continuation and not np.all(converged):
+        failed = np.flatnonzero(~converged)
+        rows, x_c, evaluations = _continuation(passes, model, q, load, failed)
+        iters += evaluations
+        if rows.size:
+            # The continuation ends on an equivalent problem (angles may differ by 2π):
+            # converge on, and check the residual of, the problem asked for.
+            newton_phase(rows, x_c, 2)
+    return _result(model, x, y, nrm, iters, converged, phase)
+
+
+def _result(model, x, y, nrm, iters, converged, phase):
+    n = x.shape[0]
+    if n:
+        p, R = (np.asarray(a) for a in _poses(model, jnp.asarray(np.nan_to_num(y))))
+    else:
+        p, R = np.zeros((0, 3)), np.zeros((0, 3, 3))
+    last = np.where(np.isfinite(y).all(axis=1)[:, None], p, np.nan)
+    p = np.where(converged[:, None], p, np.nan)
+    R = np.where(converged[:, None, None], R, np.nan)
+    return BatchSolution(
+        tip_position=p,
+        tip_rotation=R,
+        unknowns=x,
+        converged=converged,
+        residual_norm=nrm,
+        iterations=iters,
+        last_iterate_tip_position=last,
+        phase=phase,
+    )
+
+
+__all__ = ["BatchSolution", "nearest_neighbours", "solve_batch"]

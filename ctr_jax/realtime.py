@@ -1,0 +1,164 @@
+"""A compiled warm solve for control loops: tip pose, Jacobian and compliance per call.
+
+```python
+step = ctr_jax.realtime_solver(robot)              # compiles on the first call
+out = step(q, tip_wrench, out.unknowns)            # ~ a few hundred µs, no Python work
+out.tip_position, out.spatial_jacobian, out.spatial_compliance
+```
+
+[`realtime_solver`][] returns a plain `jax.jit`-compiled function of arrays only
+(actuation, tip wrench, warm-start unknowns): no pytree flattening of a model, no
+`equinox` filtering, no host work per call. Inside, Newton runs from the warm start
+for at most `max_iterations` iterations (iterations after convergence are skipped with
+`lax.cond`), then one forward-mode integration with the unknowns, the actuation and the
+tip wrench as tangents gives the spatial Jacobian $J^s$ (eq. 5.8) and compliance $C^s$
+(eq. 5.9) by the implicit function theorem at the root, exactly as
+[`ctr_jax.jacobians`][] defines them.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from ._core.integrate import AbstractIntegrator, integrate
+from ._core.problem import AbstractRobotModel
+from ._core.sensitivity import (
+    body_from_spatial,
+    eliminate_unknowns,
+    pack_parameters,
+    spatial_twists,
+    unpack_parameters,
+)
+from ._core.shooting import Newton, _newton_step, _scaled_residual
+from ._core.solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON
+from ._load import Load
+
+
+class RealtimeResult(eqx.Module):
+    """One real-time solve. Every pose and matrix is NaN when `converged` is false.
+
+    **Fields:**
+
+    - `tip_position` (3,), `tip_rotation` (3, 3): the distal pose (base frame).
+    - `spatial_jacobian` (6, n_q), `spatial_compliance` (6, 6): $J^s$ and $C^s$ at the
+      tip, twists $[v; \\omega]$, compliance with respect to the tip wrench $[F; L]$
+      (base frame), as in [`ctr_jax.Jacobians`][]; `body_jacobian`, `body_compliance`:
+      $\\mathrm{Ad}_{g^{-1}}$ times them. `None` with `jacobians=False`.
+    - `unknowns`: $y_u(0)$, to warm-start the next call.
+    - `converged`, `residual_norm` (scaled), `iterations` (Newton iterations).
+    """
+
+    tip_position: Float[Array, "3"]
+    tip_rotation: Float[Array, "3 3"]
+    spatial_jacobian: Float[Array, "6 actuation"] | None
+    spatial_compliance: Float[Array, "6 6"] | None
+    body_jacobian: Float[Array, "6 actuation"] | None
+    body_compliance: Float[Array, "6 6"] | None
+    unknowns: Float[Array, " unknowns"]
+    converged: Bool[Array, ""]
+    residual_norm: Float[Array, ""]
+    iterations: Int[Array, ""]
+
+
+def _warm_newton(model, integrator, q, load, guess, tol, max_iterations, max_backtracks):
+    fn = _scaled_residual(model, integrator, q, load)
+    dtype = guess.dtype
+    carry = (
+        guess,
+        jnp.asarray(jnp.inf, dtype),
+        jnp.full((model.num_states,), jnp.nan, dtype),
+        jnp.asarray(0, jnp.int32),
+        jnp.asarray(False),
+    )
+
+    def iteration(_, c):
+        def step(c):
+            x, _, _, its, _ = c
+            x_new, n_new, y_new, n_before, progressed = _newton_step(
+                fn, x, max_backtracks, tol
+            )
+            # A guess that already solves the problem costs one evaluation, no step.
+            its = its + jnp.where(n_before <= tol, 0, 1)
+            return x_new, n_new, y_new, its, (n_new <= tol) | ~progressed
+
+        return jax.lax.cond(c[4], lambda c: c, step, c)
+
+    x, nrm, y_end, its, _ = jax.lax.fori_loop(0, max_iterations, iteration, carry)
+    return x, nrm, y_end, its
+
+
+def realtime_solver(
+    model: AbstractRobotModel,
+    load: Load | None = None,
+    *,
+    integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
+    newton: Newton = DEFAULT_NEWTON,
+    max_iterations: int = 8,
+    jacobians: bool = True,
+):
+    """A compiled warm solve `step(q, tip_wrench, guess) -> RealtimeResult`.
+
+    **Arguments:**
+
+    - `model`: any [`AbstractRobotModel`][] (fixed: its parameters are compiled in).
+    - `load`: the load besides the tip wrench (distributed loads, point loads); its tip
+      wrench is replaced by the `tip_wrench` of each call. Default none.
+    - `integrator`: as for [`ctr_jax.solve`][].
+    - `newton`: its `tol` and `max_backtracks` apply; there is no continuation (a warm
+      start from the last solution is the point of a real-time loop).
+    - `max_iterations`: Newton iterations at most per call (static).
+    - `jacobians`: also return $J$ and $C$ (default); `False` for the tip pose alone.
+
+    **Returns:** a function of arrays `step(q, tip_wrench, guess)`: `q` shape
+    (n_q,), `tip_wrench` = $[F; L]$ shape (6,) in the base frame, `guess` shape
+    (n_u,) (e.g. the previous call's `unknowns`; `model.initial_guess(q, load)` for a
+    cold start). Compiled with `jax.jit` on its first call; every later call with arrays
+    of the same shapes runs the compiled program.
+    """
+    if load is None:
+        load = Load()
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or (
+        max_iterations < 1
+    ):
+        raise ValueError(f"max_iterations must be a positive integer, got {max_iterations!r}")
+    n_q = model.num_actuators
+
+    def step(q, tip_wrench, guess):
+        q = jnp.asarray(q, guess.dtype)
+        ld = load.with_tip_wrench(jnp.asarray(tip_wrench, guess.dtype))
+        tol = newton.tolerance(guess.dtype)
+        x, nrm, y_end, its = _warm_newton(model, integrator, q, ld, guess, tol, max_iterations,
+                                   newton.max_backtracks)
+        ok = nrm <= tol
+        theta = pack_parameters(q, ld)
+        n_t = theta.shape[0]
+        if jacobians:
+            def ivp(z):
+                qq, lz = unpack_parameters(z[:n_t], ld, n_q)
+                y_end, _, _ = integrate(model, integrator, z[n_t:], qq, lz)
+                return (y_end, model.residual(y_end, qq, lz)), y_end
+
+            (V, B), y_end = jax.jacfwd(ivp, has_aux=True)(jnp.concatenate([theta, x]))
+            p, R = model.pose(y_end)
+            X = spatial_twists(model, y_end, eliminate_unknowns(V, B, n_t))
+            Xb = body_from_spatial(p, R, X)
+            mats = (X[:, :n_q], X[:, n_q : n_q + 6], Xb[:, :n_q], Xb[:, n_q : n_q + 6])
+            mats = tuple(jnp.where(ok, a, jnp.nan) for a in mats)
+        else:
+            p, R = model.pose(y_end)  # the distal state of the last Newton evaluation
+            mats = (None, None, None, None)
+        return RealtimeResult(
+            jnp.where(ok, p, jnp.nan),
+            jnp.where(ok, R, jnp.nan),
+            *mats,
+            unknowns=x,
+            converged=ok,
+            residual_norm=nrm,
+            iterations=its,
+        )
+
+    return jax.jit(step, donate_argnums=(2,))
+
+
+__all__ = ["RealtimeResult", "realtime_solver"]
