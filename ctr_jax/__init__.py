@@ -15,6 +15,7 @@ from ._core.integrate import RK4 as RK4
 from ._core.integrate import AbstractIntegrator as AbstractIntegrator
 from ._core.integrate import Adaptive as Adaptive
 from ._core.integrate import FixedStep as FixedStep
+from ._core.integrate import ModelDefault as ModelDefault
 from ._core.integrate import integrate as integrate
 from ._core.problem import AbstractRobotModel as AbstractRobotModel
 from ._core.problem import Segment as Segment
@@ -67,6 +68,7 @@ __all__ = [
     "Jacobians",
     "Load",
     "LoadedConcentricTubeRobot",
+    "ModelDefault",
     "Newton",
     "PolynomialAngleRoute",
     "PolynomialPrecurvature",

@@ -30,6 +30,36 @@ def hat(u: Vec3) -> Mat3:
     )
 
 
+def transpose_times(R: Mat3, v: Vec3) -> Vec3:
+    """$R^T v$ written out: in vector fields evaluated thousands of times per solve,
+    XLA on CPU runs three fused multiply-adds faster than a 3×3 matrix product."""
+    return R[0] * v[0] + R[1] * v[1] + R[2] * v[2]
+
+
+def times(R: Mat3, v: Vec3) -> Vec3:
+    """$R v$ written out (see [`transpose_times`][])."""
+    return R[:, 0] * v[0] + R[:, 1] * v[1] + R[:, 2] * v[2]
+
+
+def times_hat(R: Mat3, ux, uy, uz) -> Float[Array, "9"]:
+    """$R \hat u$ written out column by column ($\hat u e_j = u \times e_j$), flat
+    row-major; `uz=None` for $u_z = 0$."""
+    r1, r2, r3 = R[:, 0], R[:, 1], R[:, 2]
+    if uz is None:
+        c1, c2 = -uy * r3, ux * r3
+    else:
+        c1, c2 = uz * r2 - uy * r3, ux * r3 - uz * r1
+    c3 = uy * r1 - ux * r2
+    return jnp.stack([c1, c2, c3], axis=1).reshape(9)
+
+
+def cross(a: Vec3, b: Vec3) -> Vec3:
+    """$a \times b$ written out."""
+    return jnp.stack(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
 def vee(u_hat: Mat3) -> Vec3:
     """Inverse of [`hat`][]: the vector of a skew-symmetric matrix (its skew part)."""
     return 0.5 * jnp.stack(

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._core.integrate import AbstractIntegrator, FixedStep, integrate
+from ._core.integrate import AbstractIntegrator, ModelDefault, integrate, resolve_integrator
 from ._core.problem import AbstractRobotModel
 from ._core.sensitivity import (
     body_from_spatial,
@@ -270,7 +270,7 @@ def _assemble(model, q, load, integrator, solved, y_tip, V_tip, y_nodes, V_nodes
     )
     s_nodes = None
     if V_nodes is not None:
-        npseg = integrator.nodes_per_segment()
+        npseg = resolve_integrator(model, integrator).nodes_per_segment()
         theta = pack_parameters(q, load)
         n_t = theta.shape[0]
 
@@ -323,7 +323,7 @@ def _derivative_stage(model, q, load, solved, integrator, newton, method, along,
     return _assemble(model, q, load, integrator, solved, *out, method)
 
 
-DEFAULT_INTEGRATOR = FixedStep()
+DEFAULT_INTEGRATOR = ModelDefault()
 DEFAULT_NEWTON = Newton()
 
 

@@ -76,7 +76,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._core.batch import _mesh, solve_batch
-from ._core.integrate import AbstractIntegrator
+from ._core.integrate import AbstractIntegrator, resolve_integrator
 from ._core.problem import AbstractRobotModel
 from ._core.shooting import Newton
 from ._core.solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON
@@ -698,6 +698,7 @@ def sample(
     if resume and out is None:
         raise ValueError("resume=True needs the output folder `out` of the run to finish")
     load = Load() if load is None else load
+    integrator = resolve_integrator(model, integrator)  # the manifest records the choice
     mesh = _mesh(devices)
     num_devices = mesh.devices.size
     lo, hi, user_bounds = resolve_bounds(model, bounds)

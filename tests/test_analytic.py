@@ -23,10 +23,11 @@ FINE = FixedStep(steps_per_segment=64)
 def _theta(sol):
     """θ = ψ2 − ψ1 and θ' at the nodes within the overlap."""
     s = np.asarray(sol.s)
-    y = np.asarray(sol.states)
+    psi = np.asarray(ROBOT.tube_angles(sol))
+    tau = np.asarray(ROBOT.torsion(sol))
     inside = s <= OVERLAP + 1e-12
-    theta = y[inside, 13] - y[inside, 12]
-    dtheta = y[inside, 15] - y[inside, 14]
+    theta = np.unwrap(psi[inside, 1] - psi[inside, 0])
+    dtheta = tau[inside, 1] - tau[inside, 0]  # ψ_i' = τ_i (no axial precurvature)
     return s[inside], theta, dtheta
 
 

@@ -437,7 +437,8 @@ def solve_batch(
     - `model`: any [`AbstractRobotModel`][].
     - `q`: actuations, shape (N, model.num_actuators).
     - `load`: one [`Load`][] for every sample, or a batched one (every field with a
-      leading axis of size N); default none.
+      leading axis of size N, e.g. `jax.vmap(lambda f: Load(tip_force=f))(forces)`);
+      default none.
     - `guess`: initial unknowns, shape (N, model.num_unknowns); default the model's
       cold guess.
     - `integrator`, `newton`: as for [`ctr_jax.solve`][] (`newton.tol`,

@@ -108,6 +108,25 @@ class FixedStep(AbstractIntegrator):
         return self.steps_per_segment + 1
 
 
+class ModelDefault(AbstractIntegrator):
+    """The integrator the model chooses for itself (`model.default_integrator()`): the
+    cheapest fixed-step setting that keeps the tip within the model's stated tolerance
+    on its typical configurations. Every entry point's default."""
+
+    def integrate_segment(self, vector_field, y0, num_nodes):
+        raise TypeError("ModelDefault is resolved by `resolve_integrator` before use")
+
+    def nodes_per_segment(self) -> int:
+        raise TypeError("ModelDefault is resolved by `resolve_integrator` before use")
+
+
+def resolve_integrator(model, integrator: AbstractIntegrator) -> AbstractIntegrator:
+    """`integrator`, or the model's own choice for [`ModelDefault`][]."""
+    if isinstance(integrator, ModelDefault):
+        return model.default_integrator()
+    return integrator
+
+
 class Adaptive(AbstractIntegrator):
     """Adaptive step size with an embedded diffrax solver and a PID controller.
 
@@ -169,6 +188,7 @@ def integrate(
     `dense`. Nodes are per segment (both ends included), so a breakpoint appears twice:
     once before and once after its jump.
     """
+    integrator = resolve_integrator(model, integrator)
     s_break = model.breakpoints(q, load)
     num_segments = model.num_segments(load)
     y = model.initial_state(unknowns, q, load)

@@ -134,6 +134,15 @@ class AbstractRobotModel(eqx.Module):
         """How many continuation paths `homotopy` offers (static). Default 1."""
         return 1
 
+    def default_integrator(self):
+        """The integrator used when none is given: the cheapest fixed-step setting that
+        keeps the tip within about 1 µm of a converged reference on this model's typical
+        configurations. Default: 16 RK4 steps per segment; models override it from their
+        geometry (see `benchmarks/accuracy.py` for the measurements behind each rule)."""
+        from .integrate import FixedStep
+
+        return FixedStep()
+
     def default_actuation(self) -> Actuation:
         """The actuation used when none is given (the robot at rest)."""
         return jnp.zeros(self.num_actuators)

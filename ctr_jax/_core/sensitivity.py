@@ -41,7 +41,7 @@ from jaxtyping import Array, Float
 from .._custom_types import Actuation, State, Unknowns
 from .._lie import adjoint, inverse_transform, make_transform, spatial_twist_from_pose
 from .._load import Load
-from .integrate import AbstractIntegrator
+from .integrate import AbstractIntegrator, resolve_integrator
 from .problem import AbstractRobotModel, Segment
 from .shooting import Newton, ShootingStats
 
@@ -173,6 +173,7 @@ def propagate(
     y, V = _linearised_columns(initial, (unknowns, theta), (T_u, T_theta))
     n = y.shape[0]
     num_segments = model.num_segments(load)
+    integrator = resolve_integrator(model, integrator)
     num_nodes = integrator.nodes_per_segment() if dense else None
 
     def segment_step(y, V, k, jump_index):

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from .._load import Load
-from .integrate import AbstractIntegrator, FixedStep, integrate
+from .integrate import AbstractIntegrator, ModelDefault, integrate
 from .problem import AbstractRobotModel
 from .shooting import Newton, implicit_unknowns, jvp_with_zero_tangents, shoot
 
@@ -63,7 +63,7 @@ def _known_distal_state_jvp(primals, tangents, *, integrator):
     return jvp_with_zero_tangents(distal, problem, t_problem)
 
 
-DEFAULT_INTEGRATOR = FixedStep()
+DEFAULT_INTEGRATOR = ModelDefault()
 DEFAULT_NEWTON = Newton()
 
 
@@ -88,8 +88,8 @@ def solve(
     - `load`: external [`Load`][]; default: none (the robot's own weight still acts).
     - `guess`: initial $y_u(0)$, e.g. the `unknowns` of a neighbouring solution (warm
       start); default: the model's cold-start guess.
-    - `integrator`: [`FixedStep`][] (default, 16 RK4 steps per segment) or
-      [`Adaptive`][].
+    - `integrator`: [`FixedStep`][] or [`Adaptive`][]; default the model's own
+      choice (`model.default_integrator()`, [`ModelDefault`][]).
     - `newton`: [`Newton`][] settings (tolerance, iterations, continuation).
     - `throw`: raise a runtime error when the solve does not converge. Under `jax.vmap`
       keep it `False` (the default) and read `converged` per element.

@@ -33,14 +33,17 @@ tube, which runs the whole length of the robot.
 """
 
 import abc
+import math
 from typing import Any, ClassVar, Literal, NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .._core.problem import AbstractRobotModel, Segment
+from .._lie import times_hat, transpose_times
 from .._load import Load
 from .concentric_tubes import (
     AbstractPrecurvature,
@@ -63,23 +66,6 @@ def _rot_z(c, s):
     return jnp.stack(
         [jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]), jnp.stack([zero, zero, one])]
     )
-
-
-def _r_hat_u(R, ux, uy, uz):
-    """$R \\hat u$ written out column by column ($\\hat u e_j = u \\times e_j$), flat
-    row-major; `uz=None` for $u_z = 0$."""
-    r1, r2, r3 = R[:, 0], R[:, 1], R[:, 2]
-    if uz is None:
-        c1, c2 = -uy * r3, ux * r3
-    else:
-        c1, c2 = uz * r2 - uy * r3, ux * r3 - uz * r1
-    c3 = uy * r1 - ux * r2
-    return jnp.stack([c1, c2, c3], axis=1).reshape(9)
-
-
-def _rt_v(R, v):
-    """$R^T v$ written out."""
-    return R[0] * v[0] + R[1] * v[1] + R[2] * v[2]
 
 
 class _Section(NamedTuple):
@@ -139,6 +125,9 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
     precurvatures: tuple[AbstractPrecurvature, ...]
     base_position: Float[Array, "3"]
     base_rotation: Float[Array, "3 3"]
+    steps_per_segment: int | None = eqx.field(static=True, default=None)
+    """RK4 steps per segment of the default integrator; `None`: from the geometry (see
+    `default_integrator`)."""
 
     # All segments in one `lax.scan`: the vector fields read the segment's midpoint and
     # `jump` indexes breakpoints with jnp, never the segment index in Python.
@@ -464,7 +453,38 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
             self.precurvatures,
             self.base_position,
             self.base_rotation,
+            self.steps_per_segment,
         )
+
+    def default_integrator(self):
+        """RK4 with `steps_per_segment` steps, by default
+        $\\min(48, \\max(8, \\lceil 10.5\\,\\max_i \\kappa_i L_{c,i} \\rceil))$ with
+        $\\kappa_i L_{c,i}$ the largest turning angle of a tube's curved part (rad).
+        Calibrated on the built-in robots against RK4 at 256 steps
+        (`benchmarks/accuracy.py`, 64 random configurations each, with and without a
+        0.4 N tip force): ≤ 0.7 µm max tip error on every one (Table 5.1: 32 steps;
+        Tables 3.2 and 5.3: 13 and 8; a robot with 50 mm curved parts: 8)."""
+        from .._core.integrate import FixedStep
+
+        steps = self.steps_per_segment
+        if steps is None:
+            steps = default_steps(self.precurvatures, self.curved_length)
+        return FixedStep(steps_per_segment=steps)
+
+
+def default_steps(precurvatures, curved_length) -> int:
+    """The default RK4 steps per segment of a concentric-tube robot (see
+    `AbstractConcentricTubeRobot.default_integrator`); 32 when the geometry is traced."""
+    try:
+        lc = np.asarray(curved_length, dtype=float)
+        turning = 0.0
+        for p, length in zip(precurvatures, lc):
+            sigma = jnp.linspace(0.0, float(length), 33)
+            u = np.asarray(jax.vmap(p)(sigma))
+            turning = max(turning, float(np.max(np.linalg.norm(u, axis=1))) * float(length))
+    except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+        return 32
+    return int(min(48, max(8, math.ceil(10.5 * turning))))
 
 
 def _bending_sum(sec, c, s, mx=0.0, my=0.0):
@@ -565,7 +585,7 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
         else:
             dpsi = uz + jnp.zeros_like(tau)
         dpsi = jnp.where(sec.present, dpsi, 0.0)
-        dR = _r_hat_u(R, ubx, uby, None)
+        dR = times_hat(R, ubx, uby, None)
         return jnp.concatenate(
             [R[:, 2], dR, -sn * dpsi, c * dpsi, dtau, self._exposed_rates(sec)]
         )
@@ -721,9 +741,9 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         u1z = uiz[0]
         uix = c * u1x + sn * u1y
         uiy = -sn * u1x + c * u1y
-        n_b = _rt_v(R, nf)
+        n_b = transpose_times(R, nf)
         dtau = _torsion_rate(sec, uix, uiy)
-        l_b = _rt_v(R, load.distributed_moment)
+        l_b = transpose_times(R, load.distributed_moment)
         # Scatters (`.at[0].add`) do not fuse on CPU: add a one-hot vector instead.
         dtau = dtau - _first(n) * (l_b[2] / sec.GJ[0])
         dtheta = jnp.where(sec.present, uiz - u1z, 0.0)
@@ -737,7 +757,7 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         else:
             dxy = self._curvature_rate(q, s, sec, c, sn, u1x, u1y, uix, uiy, uiz, dtheta,
                                        n_b, l_b)
-        dR = _r_hat_u(R, u1x, u1y, u1z)
+        dR = times_hat(R, u1x, u1y, u1z)
         return jnp.concatenate(
             [R[:, 2], dR, -load.distributed_force, dxy, dtau, -sn * dtheta, c * dtheta,
              self._exposed_rates(sec)]
@@ -788,7 +808,7 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
             moment = jnp.sum(jnp.where(is_load[:, None], load.point_moments, 0.0), axis=0)
             # Equilibrium of an element around s: n(s+) = n(s-) - F, m(s+) = m(s-) - L.
             nf = nf - force
-            mb = _rt_v(R, moment)
+            mb = transpose_times(R, moment)
             mxy = mxy - mb[:2]
             tau = tau - _first(n) * (mb[2] / self.torsional_stiffness[0])
         if self.formulation == "curvature":
@@ -806,7 +826,7 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         n = self.num_tubes
         R = y_end[3:12].reshape(3, 3)
         tau = y_end[17 : 17 + n]
-        L_b = _rt_v(R, load.tip_moment)
+        L_b = transpose_times(R, load.tip_moment)
         torsion = self.torsional_stiffness * tau - _first(n) * L_b[2]
         bending = self._end_mxy(y_end, q, load) - L_b[:2]
         return jnp.concatenate([torsion, bending])
@@ -1030,7 +1050,8 @@ def make_robot(
         for k in ("outer_diameter", "inner_diameter", "youngs_modulus", "shear_modulus",
                   "straight_length", "curved_length")
     ]
-    fields += [tuple(t.precurvature for t in tubes), p0, R0]
+    precurvatures = tuple(t.precurvature for t in tubes)
+    fields += [precurvatures, p0, R0, default_steps(precurvatures, fields[5])]
     if model == "loaded":
         return LoadedConcentricTubeRobot(*fields)
     torsion = {"free_space": "full", "transmissional_torsion": "transmissional",

@@ -18,7 +18,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .._core.problem import AbstractRobotModel, Segment
-from .._lie import hat
+from .._lie import cross, times, times_hat, transpose_times
 from .._load import Load
 from ._sections import circular_section, shear_modulus_of
 
@@ -159,9 +159,11 @@ class Rod(AbstractRobotModel):
         """Body-frame $v$ and $u$ from the state (constitutive law, eq. 2.12)."""
         R = y[3:12].reshape(3, 3)
         n, m = y[12:15], y[15:18]
-        u = (R.T @ m) / self.bending_torsion_stiffness + self._precurvature(s_mid)
+        u = transpose_times(R, m) / self.bending_torsion_stiffness + self._precurvature(s_mid)
         if self.shear_extension:
-            v = (R.T @ n) / self.shear_extension_stiffness + jnp.array([0.0, 0.0, 1.0])
+            v = transpose_times(R, n) / self.shear_extension_stiffness + jnp.array(
+                [0.0, 0.0, 1.0]
+            )
         else:
             v = jnp.array([0.0, 0.0, 1.0], dtype=y.dtype)
         return v, u
@@ -170,12 +172,13 @@ class Rod(AbstractRobotModel):
         R = y[3:12].reshape(3, 3)
         n = y[12:15]
         v, u = self.strains(y, segment.midpoint)
-        dp = R @ v
-        dR = R @ hat(u)
+        # Products written out (see `ctr_jax._lie.times`): this runs ~10^4 times a solve.
+        dp = times(R, v) if self.shear_extension else R[:, 2]
+        dR = times_hat(R, u[0], u[1], u[2])
         f = load.distributed_force + self.weight_per_length
         dn = -f
-        dm = -jnp.cross(dp, n) - load.distributed_moment
-        return jnp.concatenate([dp, dR.reshape(9), dn, dm])
+        dm = -cross(dp, n) - load.distributed_moment
+        return jnp.concatenate([dp, dR, dn, dm])
 
     def jump(self, k, s, y, q, load):
         # Identify which interior candidate this breakpoint is, so a point load that
@@ -201,6 +204,14 @@ class Rod(AbstractRobotModel):
 
     def pose(self, y):
         return y[:3], y[3:12].reshape(3, 3)
+
+    def default_integrator(self):
+        """20 RK4 steps per segment: ≤ 0.6 µm max tip error on the built-in rods up to
+        a tip load of $PL^2/EI = 10$ against RK4 at 256 steps (`benchmarks/accuracy.py`;
+        16 steps gave 1.1 µm)."""
+        from .._core.integrate import FixedStep
+
+        return FixedStep(steps_per_segment=20)
 
     # --- outputs ---------------------------------------------------------------------------
 

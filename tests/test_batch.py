@@ -1,0 +1,181 @@
+"""The batched solver (`solve_batch`) and the real-time entry point (`realtime_solver`).
+
+Every sample `solve_batch` calls converged must be a root of the problem asked for: a
+plain `solve` started from its unknowns needs no iteration and gives the same tip. The
+real-time Jacobian and compliance must equal those of `ctr_jax.jacobians` and finite
+differences of solves.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctr_jax
+from ctr_jax import FixedStep, Load, Newton, workspace
+from ctr_jax._core import batch
+
+ROBOT = ctr_jax.load_robot("table5_1")
+INTEGRATOR = FixedStep(steps_per_segment=8)
+# One bucket size and one device: one compiled pass for the whole file.
+OPTS = dict(integrator=INTEGRATOR, max_bucket=16, min_bucket=16, devices=1)
+
+
+def _actuations(n, seed=0):
+    return np.asarray(workspace.draw_actuations(ROBOT, n, scheme="random", seed=seed))
+
+
+@jax.jit
+def _check(q, load, unknowns):
+    return jax.vmap(lambda qi, li, ui: ctr_jax.solve(
+        ROBOT, qi, li, guess=ui, integrator=INTEGRATOR, dense=False))(q, load, unknowns)
+
+
+def _assert_roots(q, load, sol, what):
+    ok = np.flatnonzero(sol.converged)
+    loads = jax.tree.map(lambda a: jnp.asarray(a)[ok], load)
+    again = _check(jnp.asarray(q[ok]), loads, jnp.asarray(sol.unknowns[ok]))
+    assert bool(np.all(again.converged)), f"{what}: a reported root is no root"
+    assert int(np.max(again.iterations)) == 0, f"{what}: a reported root needs iterations"
+    np.testing.assert_allclose(again.tip_position, sol.tip_position[ok], atol=1e-15,
+                               err_msg=f"{what}: tip of the root")
+    assert np.all(sol.residual_norm[ok] <= 1e-10), f"{what}: residual at the root"
+
+
+def _batched(load, n):
+    return jax.tree.map(lambda a: np.broadcast_to(np.asarray(a), (n, *np.shape(a))), load)
+
+
+def test_every_sample_converges_to_a_root():
+    q = _actuations(40)
+    load = Load(tip_force=(0.2, -0.1, 0.0))
+    sol = ctr_jax.solve_batch(ROBOT, q, load, **OPTS)
+    assert sol.converged.all(), "every random Table 5.1 configuration converges"
+    _assert_roots(q, _batched(load, 40), sol, "solve_batch")
+    assert set(np.unique(sol.phase)) <= {0, 1, 2}
+    # Far more samples converge in the first phase than later.
+    assert np.mean(sol.phase == 0) > 0.7
+
+
+def test_continuation_phase_solves_what_newton_cannot():
+    """With one Newton iteration allowed and no neighbours, what converges does so
+    through the batched continuation, and is a root of the real problem."""
+    q = _actuations(16, seed=3)
+    newton = Newton(max_steps=1)
+    sol = ctr_jax.solve_batch(ROBOT, q, None, newton=newton, neighbours=False, **OPTS)
+    assert np.any(sol.phase == 2), "some samples need continuation"
+    assert sol.converged.mean() > 0.9
+    _assert_roots(q, _batched(Load(), 16), sol, "continuation")
+    off = ctr_jax.solve_batch(ROBOT, q, None, newton=Newton(max_steps=1, continuation=False),
+                              neighbours=False, **OPTS)
+    assert not np.any(off.phase == 2) and off.converged.sum() < sol.converged.sum()
+
+
+def test_batched_loads_equal_separate_solves():
+    q = _actuations(6, seed=5)
+    forces = np.array([[0.1 * k, 0.0, -0.05 * k] for k in range(6)])
+    loads = jax.vmap(lambda f: Load(tip_force=f))(jnp.asarray(forces))
+    together = ctr_jax.solve_batch(ROBOT, q, loads, **OPTS)
+    assert together.converged.all()
+    _assert_roots(q, loads, together, "batched loads")
+    k = int(np.flatnonzero(together.phase == 0)[-1])
+    alone = ctr_jax.solve_batch(ROBOT, q[k:k + 1], Load(tip_force=forces[k]), **OPTS)
+    assert alone.phase[0] == 0 and together.phase[k] == 0
+    np.testing.assert_allclose(alone.tip_position[0], together.tip_position[k], atol=1e-12,
+                               err_msg="the same problem from the same guess, the same root")
+
+
+def test_failures_are_flagged():
+    q = _actuations(5)
+    sol = ctr_jax.solve_batch(ROBOT, q, Load(tip_force=(np.nan, 0.0, 0.0)), **OPTS)
+    assert not sol.converged.any()
+    assert np.isnan(sol.tip_position).all() and np.all(sol.phase == -1)
+    assert not np.any(sol.residual_norm <= 1e-10)
+
+
+def test_empty_batch_and_bad_input():
+    empty = ctr_jax.solve_batch(ROBOT, np.zeros((0, 6)), **OPTS)
+    assert empty.num_samples == 0 and empty.tip_position.shape == (0, 3)
+    with pytest.raises(ValueError, match=r"shape \(N, 6\)"):
+        ctr_jax.solve_batch(ROBOT, np.zeros(6))
+    with pytest.raises(ValueError, match="finite"):
+        ctr_jax.solve_batch(ROBOT, np.full((2, 6), np.nan))
+    with pytest.raises(ValueError, match="batched load"):
+        ctr_jax.solve_batch(ROBOT, _actuations(3), Load(tip_force=np.zeros((2, 3)),
+                                                        tip_moment=np.zeros((2, 3))))
+    with pytest.raises(ValueError, match="guess"):
+        ctr_jax.solve_batch(ROBOT, _actuations(3), guess=np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="min_bucket"):
+        ctr_jax.solve_batch(ROBOT, _actuations(3), max_bucket=8, min_bucket=16)
+    with pytest.raises(ValueError, match="pass_iterations"):
+        ctr_jax.solve_batch(ROBOT, _actuations(3), pass_iterations=0)
+
+
+def test_bucket_sizes():
+    assert batch._bucket_sizes(128, 16, 1) == [32, 128]
+    assert batch._bucket_sizes(128, 8, 2) == [8, 32, 128]
+    assert batch._bucket_sizes(7, 7, 2) == [8]
+    assert batch._pick([8, 32, 128], 9) == 32 and batch._pick([8, 32, 128], 500) == 128
+
+
+def test_nearest_neighbours_wrap_angles():
+    # α = π − 0.01 is next to α = −π + 0.01, not to α = 0.5.
+    q_from = np.array([[np.pi - 0.01, -0.1, -0.05, -0.01, 0.0, 0.0]])
+    q_to = np.array([[0.5, -0.1, -0.05, -0.01, 0.0, 0.0],
+                     [-np.pi + 0.01, -0.1, -0.05, -0.01, 0.0, 0.0]])
+    assert batch.nearest_neighbours(ROBOT, q_from, q_to).tolist() == [1]
+
+
+# --- the real-time entry point -----------------------------------------------------------
+
+Q = jnp.array([0.4, -1.1, 2.0, -0.21, -0.14, -0.03])
+WRENCH = jnp.array([0.15, -0.05, 0.1, 0.0, 0.002, 0.0])
+
+
+@pytest.fixture(scope="module")
+def step():
+    return ctr_jax.realtime_solver(ROBOT, integrator=INTEGRATOR)
+
+
+def test_realtime_matches_jacobians(step):
+    load = Load(tip_force=WRENCH[:3], tip_moment=WRENCH[3:])
+    ref = ctr_jax.jacobians(ROBOT, Q, load, integrator=INTEGRATOR)
+    out = step(Q, WRENCH, ROBOT.initial_guess(Q, load))
+    assert bool(out.converged)
+    np.testing.assert_allclose(out.tip_position, ref.tip_position, atol=1e-14,
+                               err_msg="tip position")
+    np.testing.assert_allclose(out.spatial_jacobian, ref.spatial_jacobian, atol=1e-12,
+                               err_msg="spatial Jacobian against derivative propagation")
+    np.testing.assert_allclose(out.spatial_compliance, ref.spatial_compliance, rtol=1e-9,
+                               atol=1e-11, err_msg="spatial compliance")
+    np.testing.assert_allclose(out.body_jacobian, ref.body_jacobian, atol=1e-12,
+                               err_msg="body Jacobian")
+
+
+def test_realtime_jacobian_against_finite_differences(step):
+    out = step(Q, WRENCH, ROBOT.initial_guess(Q, Load()))
+    J = np.asarray(out.spatial_jacobian)
+    u0 = jnp.array(out.unknowns)
+    h = 1e-6
+    for i in (0, 4):  # a rotation and a translation
+        e = jnp.zeros(6).at[i].set(h)
+        plus = step(Q + e, WRENCH, jnp.array(u0))
+        minus = step(Q - e, WRENCH, jnp.array(u0))
+        dp = (np.asarray(plus.tip_position) - np.asarray(minus.tip_position)) / (2 * h)
+        p = np.asarray(out.tip_position)
+        w = J[3:, i]
+        np.testing.assert_allclose(dp - np.cross(w, p), J[:3, i], rtol=1e-5, atol=1e-7,
+                                   err_msg=f"linear column {i} of J^s by central differences")
+
+
+def test_realtime_warm_chain_and_failure():
+    step = ctr_jax.realtime_solver(ROBOT, integrator=INTEGRATOR, jacobians=False)
+    out = step(Q, WRENCH, ROBOT.initial_guess(Q, Load()))
+    assert bool(out.converged) and out.spatial_jacobian is None
+    for k in range(1, 4):
+        out = step(Q.at[0].add(0.01 * k), WRENCH, out.unknowns)
+        assert bool(out.converged) and int(out.iterations) <= 2, "warm starts converge fast"
+    bad = step(Q, WRENCH.at[0].set(jnp.nan), out.unknowns)
+    assert not bool(bad.converged) and bool(jnp.all(jnp.isnan(bad.tip_position)))
+    with pytest.raises(ValueError, match="max_iterations"):
+        ctr_jax.realtime_solver(ROBOT, max_iterations=0)
