@@ -42,7 +42,7 @@ def times(R: Mat3, v: Vec3) -> Vec3:
 
 
 def times_hat(R: Mat3, ux, uy, uz) -> Float[Array, "9"]:
-    """$R \hat u$ written out column by column ($\hat u e_j = u \times e_j$), flat
+    """$R \\hat u$ written out column by column ($\\hat u e_j = u \\times e_j$), flat
     row-major; `uz=None` for $u_z = 0$."""
     r1, r2, r3 = R[:, 0], R[:, 1], R[:, 2]
     if uz is None:
@@ -54,7 +54,7 @@ def times_hat(R: Mat3, ux, uy, uz) -> Float[Array, "9"]:
 
 
 def cross(a: Vec3, b: Vec3) -> Vec3:
-    """$a \times b$ written out."""
+    """$a \\times b$ written out."""
     return jnp.stack(
         [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
     )
