@@ -2,17 +2,17 @@
 
 ```python
 step = ctr_jax.realtime_solver(robot)              # compiles on the first call
-out = step(q, tip_wrench, out.unknowns)            # ~ a few hundred µs, no Python work
+out = step(q, tip_wrench, out.unknowns)            # no Python work per call
 out.tip_position, out.spatial_jacobian, out.spatial_compliance
 ```
 
 [`realtime_solver`][] returns a plain `jax.jit`-compiled function of arrays only
 (actuation, tip wrench, warm-start unknowns): no pytree flattening of a model, no
 `equinox` filtering, no host work per call. Inside, Newton runs from the warm start
-for at most `max_iterations` iterations (iterations after convergence are skipped with
-`lax.cond`), then one forward-mode integration with the unknowns, the actuation and the
-tip wrench as tangents gives the spatial Jacobian $J^s$ (eq. 5.8) and compliance $C^s$
-(eq. 5.9) by the implicit function theorem at the root, exactly as
+for at most `max_iterations` iterations (a `while_loop` that stops at convergence),
+then one forward-mode integration with the unknowns, the actuation and the tip wrench
+as tangents gives the spatial Jacobian $J^s$ (eq. 5.8) and compliance $C^s$ (eq. 5.9)
+by the implicit function theorem at the root, exactly as
 [`ctr_jax.jacobians`][] defines them.
 """
 
@@ -69,22 +69,21 @@ def _warm_newton(model, integrator, q, load, guess, tol, max_iterations, max_bac
         jnp.asarray(jnp.inf, dtype),
         jnp.full((model.num_states,), jnp.nan, dtype),
         jnp.asarray(0, jnp.int32),
+        jnp.asarray(0, jnp.int32),
         jnp.asarray(False),
     )
 
-    def iteration(_, c):
-        def step(c):
-            x, _, _, its, _ = c
-            x_new, n_new, y_new, n_before, progressed = _newton_step(
-                fn, x, max_backtracks, tol
-            )
-            # A guess that already solves the problem costs one evaluation, no step.
-            its = its + jnp.where(n_before <= tol, 0, 1)
-            return x_new, n_new, y_new, its, (n_new <= tol) | ~progressed
+    def step(c):
+        x, _, _, its, k, _ = c
+        x_new, n_new, y_new, n_before, progressed = _newton_step(fn, x, max_backtracks, tol)
+        # A guess that already solves the problem costs one evaluation, no step.
+        its = its + jnp.where(n_before <= tol, 0, 1)
+        return x_new, n_new, y_new, its, k + 1, (n_new <= tol) | ~progressed
 
-        return jax.lax.cond(c[4], lambda c: c, step, c)
-
-    x, nrm, y_end, its, _ = jax.lax.fori_loop(0, max_iterations, iteration, carry)
+    # A single sample: the loop stops as soon as it has converged (no batch to wait for).
+    x, nrm, y_end, its, _, _ = jax.lax.while_loop(
+        lambda c: (~c[5]) & (c[4] < max_iterations), step, carry
+    )
     return x, nrm, y_end, its
 
 
