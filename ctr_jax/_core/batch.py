@@ -210,6 +210,11 @@ def _homotopy(model, q, load, fraction, path):
 
 
 @eqx.filter_jit
+def _starts(guesses, num_states):
+    return jax.vmap(lambda g: _start(g, num_states))(guesses)
+
+
+@eqx.filter_jit
 def _guesses(model, q, load):
     return jax.vmap(model.initial_guess)(q, load)
 
@@ -314,7 +319,7 @@ class _Passes:
         `_Iterate` of every row as NumPy arrays."""
         n = q.shape[0]
         ns = self.model.num_states
-        state = jax.tree.map(np.array, jax.vmap(lambda g: _start(g, ns))(jnp.asarray(start)))
+        state = jax.tree.map(np.array, _starts(jnp.asarray(start), ns))
         if n == 0:
             return state
         active = np.arange(n)
