@@ -52,7 +52,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._core.integrate import RK4, AbstractIntegrator, FixedStep, resolve_integrator
+from ._core.integrate import (
+    RK4,
+    AbstractIntegrator,
+    FixedStep,
+    forward_mode_solver,
+    resolve_integrator,
+)
 from ._core.problem import AbstractRobotModel
 from ._core.shooting import Newton
 from ._core.solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON, solve
@@ -94,20 +100,6 @@ def solver_order(solver: diffrax.AbstractSolver) -> int:
             "nothing and it is not one of " + ", ".join(sorted(_ORDERS))
         )
     return int(p)
-
-
-def forward_mode_solver(solver: diffrax.AbstractSolver) -> diffrax.AbstractSolver:
-    """`solver`, made usable inside [`ctr_jax.FixedStep`][].
-
-    Newton's Jacobian is taken in forward mode, and a diffrax Runge–Kutta solver with
-    `scan_kind=None` runs its stages in a checkpointed loop that cannot be
-    forward-differentiated (`TypeError: can't apply forward-mode autodiff (jvp) to a
-    custom_vjp function`). Such a solver is returned with `scan_kind="lax"`; any other
-    solver is returned unchanged.
-    """
-    if isinstance(solver, diffrax.AbstractRungeKutta) and solver.scan_kind is None:
-        return eqx.tree_at(lambda s: s.scan_kind, solver, "lax", is_leaf=lambda x: x is None)
-    return solver
 
 
 class TracedFixedStep(AbstractIntegrator):

@@ -49,6 +49,20 @@ class RK4(diffrax.AbstractSolver):
         return terms.vf(t0, y0, args)
 
 
+def forward_mode_solver(solver: diffrax.AbstractSolver) -> diffrax.AbstractSolver:
+    """`solver`, made usable inside [`FixedStep`][].
+
+    Newton's Jacobian is taken in forward mode, and a diffrax Runge–Kutta solver with
+    `scan_kind=None` runs its stages in a checkpointed loop that cannot be
+    forward-differentiated (`TypeError: can't apply forward-mode autodiff (jvp) to a
+    custom_vjp function`). Such a solver is returned with `scan_kind="lax"`; any other
+    solver is returned unchanged.
+    """
+    if isinstance(solver, diffrax.AbstractRungeKutta) and solver.scan_kind is None:
+        return eqx.tree_at(lambda s: s.scan_kind, solver, "lax", is_leaf=lambda x: x is None)
+    return solver
+
+
 class AbstractIntegrator(eqx.Module):
     """How the core integrates one segment (rescaled to $\\tau \\in [0, 1]$)."""
 
@@ -78,14 +92,15 @@ class FixedStep(AbstractIntegrator):
 
     def integrate_segment(self, vector_field, y0, num_nodes):
         n = self.steps_per_segment
+        solver = forward_mode_solver(self.solver)
         term = diffrax.ODETerm(lambda t, y, args: vector_field(t, y))
         dt = 1.0 / n
-        state0 = self.solver.init(term, 0.0, dt, y0, None)
+        state0 = solver.init(term, 0.0, dt, y0, None)
 
         def body(carry, i):
             y, state = carry
             t0 = i * dt
-            y1, _, _, state, _ = self.solver.step(
+            y1, _, _, state, _ = solver.step(
                 term, t0, t0 + dt, y, None, state, made_jump=False
             )
             return (y1, state), (y1 if num_nodes is not None else None)
