@@ -10,8 +10,15 @@ model (section 4.2.8). For each case:
 - warm: a compiled solve warm-started from the solution at a 1 % different tension, ms;
 - batch: `jax.vmap` of the solve over random tensions in [0, 1.5 τ], solves/s.
 
-Run: `python benchmarks/tendon.py [--batch 256] [--repeats 20]`. Runs in float64 on
-whatever device JAX picks; numbers are noisy (±30 % for single calls).
+Then the six-tendon prototype of `robots/tendon_prototype.toml` (both models): the
+compile time of the first `solve` split into tracing (`jax.jit(f).lower`) and XLA
+compilation (`.compile()`), wall and process CPU seconds (on a loaded machine the CPU
+seconds are the steadier number), and the batched throughput of
+`jax.jit(jax.vmap(lambda q: solve(model, q, dense=False)))` over random tensions.
+
+Run: `python benchmarks/tendon.py [--batch 256] [--repeats 20] [--skip-prototype]`.
+Runs in float64 on whatever device JAX picks; numbers are noisy (±30 % for single
+calls).
 """
 
 import argparse
@@ -25,7 +32,7 @@ import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ctr_jax import Load, Rod, solve  # noqa: E402
+from ctr_jax import Load, Rod, load_robot, solve  # noqa: E402
 from ctr_jax.models.tendon import HelicalRoute, StraightRoute, TendonRobot  # noqa: E402
 
 
@@ -102,6 +109,47 @@ def largest_converging_tension(model, tensions, load):
     return (max(good) if good else None), first_fail
 
 
+def _clock():
+    return time.perf_counter(), time.process_time()
+
+
+def _split_compile(fn, arg):
+    """(trace wall, trace cpu, compile wall, compile cpu, compiled) of `jax.jit(fn)`."""
+    w0, c0 = _clock()
+    lowered = jax.jit(fn).lower(arg)
+    w1, c1 = _clock()
+    compiled = lowered.compile()
+    w2, c2 = _clock()
+    return w1 - w0, c1 - c0, w2 - w1, c2 - c1, compiled
+
+
+def bench_prototype(tendon_model, batch, repeats):
+    """Compile split of the first solve and batched throughput, 6-tendon prototype."""
+    model = load_robot("tendon_prototype").with_tendon_model(tendon_model)
+    q = jnp.asarray([0.0, 0.0, 0.0, 0.0, 4.91, 0.0])
+    tw, tc, cw, cc, single = _split_compile(
+        lambda qq: solve(model, qq, dense=False).tip_position, q
+    )
+    _block(single(q))
+    rng = np.random.default_rng(0)
+    qs = jnp.asarray(rng.uniform(0.0, 3.0, (batch, 6)) * (rng.uniform(size=(batch, 6)) < 0.4))
+    btw, btc, bcw, bcc, batched = _split_compile(
+        jax.vmap(lambda qq: solve(model, qq, dense=False).tip_position), qs
+    )
+    tips = _block(batched(qs))
+    batch_time = _median_time(lambda: batched(qs), max(3, repeats // 5))
+    ok = int(np.sum(np.all(np.isfinite(np.asarray(tips)), axis=1)))
+    return {
+        "case": f"prototype / {tendon_model}",
+        "trace": f"{tw:.1f} ({tc:.1f})",
+        "xla": f"{cw:.1f} ({cc:.1f})",
+        "batch_trace": f"{btw:.1f} ({btc:.1f})",
+        "batch_xla": f"{bcw:.1f} ({bcc:.1f})",
+        "batch_per_s": batch / batch_time,
+        "batch_ok": f"{ok}/{batch}",
+    }
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=256)
@@ -109,6 +157,10 @@ def main():
     parser.add_argument(
         "--tension-scan", action="store_true",
         help="also find the largest tension that converges (straight tendon 1)",
+    )
+    parser.add_argument(
+        "--skip-prototype", action="store_true",
+        help="skip the six-tendon prototype (compile split and batched throughput)",
     )
     args = parser.parse_args()
     straight = StraightRoute([0.008, 0.0])
@@ -133,6 +185,22 @@ def main():
             f"{r['cold_ms']:>9.2f}{r['warm_ms']:>9.2f}{r['warm_iters']:>8d}"
             f"{r['batch_compile_s']:>16.1f}{r['batch_per_s']:>10.0f}{r['batch_ok']:>9}"
         )
+    if not args.skip_prototype:
+        proto = [bench_prototype(tm, args.batch, args.repeats) for tm in
+                 ("coupled", "point_moment")]
+        print()
+        print("six-tendon prototype; seconds wall (process CPU):")
+        header = (
+            f"{'case':<26}{'trace s':>12}{'XLA s':>13}{'batch trace s':>15}"
+            f"{'batch XLA s':>14}{'solves/s':>10}{'ok':>9}"
+        )
+        print(header)
+        print("-" * len(header))
+        for r in proto:
+            print(
+                f"{r['case']:<26}{r['trace']:>12}{r['xla']:>13}{r['batch_trace']:>15}"
+                f"{r['batch_xla']:>14}{r['batch_per_s']:>10.0f}{r['batch_ok']:>9}"
+            )
     base = rows[1]["cold_ms"]
     if args.tension_scan:
         grid = [float(x) for x in range(5, 5 * (args.batch + 1), 5)][: args.batch]

@@ -28,6 +28,7 @@ from ctr_jax.models.tendon import (
     TabulatedRoute,
     TendonRobot,
 )
+from ctr_jax.models.tendon_routes import route_samples
 
 ROBOTS = Path(__file__).resolve().parent.parent / "robots"
 
@@ -429,6 +430,36 @@ def test_tabulated_route_is_a_smooth_interpolant():
     theta = np.polynomial.polynomial.polyval(0.1, POLY)
     np.testing.assert_allclose(
         poly(0.1)[0], [OFFSET * math.cos(theta), OFFSET * math.sin(theta), 0], atol=1e-15
+    )
+
+
+def test_vectorised_route_samples_match_each_route():
+    # The models evaluate all routes of a kind at once (stacked parameters, polynomial
+    # coefficients padded to one degree, groups put back in tendon order); that must be
+    # what each route gives on its own (to round-off: compiled, the trigonometric
+    # functions may differ in the last bits), at one arc length or one per route.
+    routes = [
+        PolynomialAngleRoute(0.007, (1.0, 2.0)),
+        StraightRoute([OFFSET, 0.0]),
+        _tabulated(),
+        HelicalRoute(OFFSET, -2.0 / LENGTH, 0.4),
+        PolynomialAngleRoute(OFFSET, POLY),
+        StraightRoute([0.0, -OFFSET]),
+    ]
+
+    def each(s):
+        rows = [np.concatenate([np.asarray(x)[:2] for x in rt(t)]) for rt, t in zip(routes, s)]
+        return np.stack(rows, axis=1)
+
+    samples = jax.jit(lambda s: route_samples(routes, s))
+    for s in (0.0, 0.13, LENGTH):
+        got = np.asarray(samples(jnp.asarray(s)))
+        np.testing.assert_allclose(
+            got, each([s] * len(routes)), rtol=1e-12, atol=1e-16, err_msg=f"s = {s}"
+        )
+    s = np.linspace(0.01, LENGTH, len(routes))
+    np.testing.assert_allclose(
+        np.asarray(samples(jnp.asarray(s))), each(s), rtol=1e-12, atol=1e-16
     )
 
 

@@ -40,10 +40,64 @@ from .tendon_routes import (
     StraightRoute,
     TabulatedRoute,
     _concrete,
+    route_samples,
 )
 
 TENDON_MODELS = ("coupled", "point_moment")
 _E3 = (0.0, 0.0, 1.0)
+
+
+# --- small vector algebra, written out --------------------------------------------------
+#
+# The vector field runs 4 times per RK4 step, in every Newton iteration, and XLA compiles
+# every copy of it, so its size sets the compile time. On CPU a contraction (einsum with
+# the Levi-Civita symbol, a 3x3 matmul) becomes a dot kernel of its own, batched and slow
+# under `jax.vmap`, with transposes around it; written out as elementwise arithmetic on
+# 3-vector arrays (and arrays over tendons) it fuses with its neighbours. Sums over the
+# tendons stay reductions (`jnp.sum`): they mark where XLA materialises the tendon sums,
+# instead of copying their whole computation into every consumer.
+
+
+def _cross(a, b):
+    """$a \\times b$ of two 3-vector arrays."""
+    return jnp.stack(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def _mv(M, x):
+    """$M x$ for a 3×3 `M`, written out (no dot kernel)."""
+    return M[:, 0] * x[0] + M[:, 1] * x[1] + M[:, 2] * x[2]
+
+
+def _mm(A, B):
+    """$A B$ for a 3×3 `A`, written out."""
+    return A[:, 0:1] * B[0:1] + A[:, 1:2] * B[1:2] + A[:, 2:3] * B[2:3]
+
+
+def _hat(a):
+    zero = jnp.zeros_like(a[0])
+    return jnp.stack(
+        [
+            jnp.stack([zero, -a[2], a[1]]),
+            jnp.stack([a[2], zero, -a[0]]),
+            jnp.stack([-a[1], a[0], zero]),
+        ]
+    )
+
+
+def _solve3(M, c):
+    """$M^{-1} c$ for a 3×3 `M` by the adjugate."""
+    adj = jnp.stack([_cross(M[1], M[2]), _cross(M[2], M[0]), _cross(M[0], M[1])])
+    det = jnp.sum(M[0] * adj[0])
+    # Rows of M^{-1} are the columns of adj / det.
+    return _mv(adj.T, c) / det
+
+
+def _inverse3(M):
+    adj = jnp.stack([_cross(M[1], M[2]), _cross(M[2], M[0]), _cross(M[0], M[1])])
+    det = jnp.sum(M[0] * adj[0])
+    return adj.T / det
 
 
 _LEVI_CIVITA = np.zeros((3, 3, 3))
@@ -51,37 +105,11 @@ for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
     _LEVI_CIVITA[_i, _j, _k], _LEVI_CIVITA[_i, _k, _j] = 1.0, -1.0
 
 
-def _cross(a, b):
+def _cross_lc(a, b):
     """$a \\times b$ along the last axis (either argument may carry a leading batch
-    axis). Written as contractions with the Levi-Civita symbol: a few dot products
-    instead of dozens of slices keep the compiled graph small."""
+    axis), as a contraction with the Levi-Civita symbol."""
     eps = jnp.asarray(_LEVI_CIVITA, dtype=jnp.result_type(a, b))
     return jnp.einsum("ijk,...j,...k->...i", eps, a, b)
-
-
-def _hat(a):
-    """$\\hat a$ with $\\hat a\\, b = a \\times b$."""
-    eps = jnp.asarray(_LEVI_CIVITA, dtype=a.dtype)
-    return jnp.einsum("ijk,j->ik", eps, a)
-
-
-def _solve3(M, c):
-    """$M^{-1} c$ for a 3×3 `M` by the adjugate: a few dozen flops and a small
-    compiled graph (a pivoted LU is much larger, and it is traced many times)."""
-    c0 = _cross(M[1], M[2])
-    c1 = _cross(M[2], M[0])
-    c2 = _cross(M[0], M[1])
-    det = M[0] @ c0
-    # Rows of M^{-1} are the columns of [c0 c1 c2] / det.
-    return (c0 * c[0] + c1 * c[1] + c2 * c[2]) / det
-
-
-def _inverse3(M):
-    c0 = _cross(M[1], M[2])
-    c1 = _cross(M[2], M[0])
-    c2 = _cross(M[0], M[1])
-    det = M[0] @ c0
-    return jnp.stack([c0, c1, c2], axis=1) / det
 
 
 class TendonRobot(AbstractRobotModel):
@@ -239,101 +267,147 @@ class TendonRobot(AbstractRobotModel):
     def initial_state(self, unknowns, q, load):
         return self.backbone.initial_state(unknowns, q, load)
 
+    def _early_mask(self):
+        """Static: which tendons end before the tip."""
+        return np.isin(np.arange(self.num_tendons), np.asarray(self.early, dtype=int))
+
     def _active_tensions(self, q, s_mid):
         """$\\tau_i$ where tendon $i$ is present at `s_mid`, zero beyond its end."""
-        tau = []
-        for i in range(self.num_tendons):
-            if i in self.early:
-                tau.append(jnp.where(s_mid < self.ends[i], q[i], 0.0))
-            else:
-                tau.append(q[i])
-        return tau
-
-    def _route_samples(self, s):
-        """$r_i, \\dot r_i, \\ddot r_i$ of every tendon at `s`, each (tendons, 3)."""
-        samples = [route(s) for route in self.routes]
-        return tuple(jnp.stack([x[j] for x in samples]) for j in range(3))
+        if not self.early:
+            return q
+        return jnp.where(self._early_mask() & ~(s_mid < self.ends), 0.0, q)
 
     def vector_field(self, s, y, q, load, segment: Segment):
-        if self.tendon_model == "point_moment":
-            return self.backbone.vector_field(s, y, q, load, segment)
         rod = self.backbone
         R = y[3:12].reshape(3, 3)
         n, m = y[12:15], y[15:18]
-        v, u = rod.strains(y, segment.midpoint)
+        R_t = R.T
+        Rt_n, Rt_m = _mv(R_t, n), _mv(R_t, m)
+        u = Rt_m / rod.bending_torsion_stiffness + rod._precurvature(segment.midpoint)
+        if rod.shear_extension:
+            v = Rt_n / rod.shear_extension_stiffness + jnp.asarray(_E3, y.dtype)
+            dp = _mv(R, v)
+        else:
+            v = jnp.asarray(_E3, y.dtype)
+            dp = R[:, 2]
         f_e = load.distributed_force + rod.weight_per_length
         l_e = load.distributed_moment
-        tau = jnp.stack(self._active_tensions(q, segment.midpoint))
-        r, dr, ddr = self._route_samples(s)  # (tendons, 3)
-        # Eq. 4.14 in body coordinates, all tendons at once: the tangent t_i of the
-        # tendon and k_i = τ_i / |ṗ_i|, so that A_i = k_i (I - t_i t_iᵀ) (eq. 4.15).
-        pb = _cross(u[None, :], r) + dr + v[None, :]
-        norm = jnp.sqrt(jnp.sum(pb * pb, axis=-1))
-        t = pb / norm[:, None]
-        k = tau / norm
-        w = _cross(u[None, :], pb + dr) + ddr
-        a_i = k[:, None] * (w - t * jnp.sum(t * w, axis=-1, keepdims=True))
-        a = jnp.sum(a_i, axis=0)
-        b = jnp.sum(_cross(r, a_i), axis=0)
+        dR = _mm(R, _hat(u))
+        dn = -f_e
+        dm = -_cross(dp, n) - l_e
+        if self.tendon_model == "coupled":
+            f_t, l_t = self._tendon_loads(s, y, R, Rt_n, Rt_m, v, u, f_e, l_e, q, segment)
+            dn = dn - f_t
+            dm = dm - l_t
+        return jnp.concatenate([dp, dR.reshape(9), dn, dm])
 
-        def tendon_G(x):
-            """$G x$ and $H x$ for a body vector $x$ ($B = G^T$, $H$ symmetric)."""
-            c_i = _cross(r, x[None, :])
-            g_i = k[:, None] * (c_i - t * jnp.sum(t * c_i, axis=-1, keepdims=True))
-            return -jnp.sum(g_i, axis=0), -jnp.sum(_cross(r, g_i), axis=0)
-
-        eye = jnp.eye(3, dtype=y.dtype)
-        rt = _cross(r, t)
-        r2 = jnp.sum(r * r, axis=-1)
-        H = (
-            jnp.sum(k * r2) * eye
-            - jnp.einsum("i,ij,ik->jk", k, r, r)
-            - jnp.einsum("i,ij,ik->jk", k, rt, rt)
+    def _tendon_loads(self, s, y, R, Rt_n, Rt_m, v, u, f_e, l_e, q, segment):
+        """$f_t$, $l_t$ of eq. 4.15 (global frame), with $\\dot u$, $\\dot v$ from eq.
+        4.16 (shear and extension) or 4.17 (Kirchhoff)."""
+        rod = self.backbone
+        tau = self._active_tensions(q, segment.midpoint)
+        X = route_samples(self.routes, s)  # (6, tendons)
+        rx, ry, dx, dy, ddx, ddy = X
+        zero = jnp.zeros_like(rx)
+        u0, u1, u2 = u[0], u[1], u[2]
+        # Eq. 4.14 in body coordinates, all tendons at once (rows: x, y, z entries;
+        # the routes' z entries are zero): the tangent t_i of the tendon and
+        # k_i = τ_i / |ṗ_i|, so that A_i = k_i (I - t_i t_iᵀ) (eq. 4.15).
+        pb = jnp.stack([-(u2 * ry) + dx, u2 * rx + dy, u0 * ry - u1 * rx]) + v[:, None]
+        norm = jnp.sqrt(jnp.sum(pb * pb, axis=0, keepdims=True))
+        t = pb / norm
+        k = tau[None, :] / norm  # (1, tendons)
+        e = pb + jnp.stack([dx, dy, zero])
+        w = jnp.stack(
+            [u1 * e[2] - u2 * e[1] + ddx, u2 * e[0] - u0 * e[2] + ddy, u0 * e[1] - u1 * e[0]]
         )
-        Rt_n, Rt_m = R.T @ n, R.T @ m
+        a_i = k * (w - t * jnp.sum(t * w, axis=0, keepdims=True))
+
+        def r_cross(x):
+            """$r_i \\times x_i$ for every tendon (x: 3 rows)."""
+            return jnp.stack([ry * x[2], -(rx * x[2]), rx * x[1] - ry * x[0]])
+
+        ab = jnp.sum(jnp.concatenate([a_i, r_cross(a_i)]), axis=1)
+        a, b = ab[:3], ab[3:]
+        rt = r_cross(t)
+        r3 = jnp.stack([rx, ry, zero])
+        both = jnp.concatenate([r3, rt], axis=1)  # (3, 2 tendons)
+        k2 = jnp.concatenate([k, k], axis=1)
+        eye = jnp.eye(3, dtype=y.dtype)
+        H = jnp.sum(k[0] * (rx * rx + ry * ry)) * eye - jnp.sum(
+            (k2 * both)[:, None, :] * both[None, :, :], axis=2
+        )
+        R_t = R.T
         # K_BT (u - u*) = R^T m and K_SE (v - v*) = R^T n; u*, v* are constant on a
         # segment, so their derivatives vanish.
-        c = -_cross(u, Rt_m) - _cross(v, Rt_n) - R.T @ l_e - b
+        c = -_cross(u, Rt_m) - _cross(v, Rt_n) - _mv(R_t, l_e) - b
         K_bt = jnp.diag(rod.bending_torsion_stiffness)
         if rod.shear_extension:
-            d = -_cross(u, Rt_n) - R.T @ f_e - a
-            A = jnp.sum(k) * eye - jnp.einsum("i,ij,ik->jk", k, t, t)
-            G = -_hat(jnp.sum(k[:, None] * r, axis=0)) - jnp.einsum(
-                "i,ij,ik->jk", k, t, rt
-            )
+            d = -_cross(u, Rt_n) - _mv(R_t, f_e) - a
+            kt = k * t
+            outer = jnp.sum(kt[:, None, :] * jnp.concatenate([t, rt])[None, :, :], axis=2)
+            A = jnp.sum(k) * eye - outer[:, :3]
+            G = -_hat(jnp.sum(k * r3, axis=1)) - outer[:, 3:]
             B = G.T
             # Eq. 4.16 by block elimination of dv:
             # (K_BT + H - B P^-1 G) du = c - B P^-1 d,  dv = P^-1 (d - G du).
             P_inv = _inverse3(jnp.diag(rod.shear_extension_stiffness) + A)
-            du = _solve3(K_bt + H - B @ P_inv @ G, c - B @ (P_inv @ d))
-            dv = P_inv @ (d - G @ du)
-            f_t = R @ (a + A @ dv + G @ du)
-            l_t = R @ (b + B @ dv + H @ du)
+            BP = _mm(B, P_inv)
+            du = _solve3(K_bt + H - _mm(BP, G), c - _mv(B, _mv(P_inv, d)))
+            dv = _mv(P_inv, d - _mv(G, du))
+            body = jnp.stack(
+                [a + _mv(A, dv) + _mv(G, du), b + _mv(B, dv) + _mv(H, du)], axis=1
+            )
         else:
             du = _solve3(K_bt + H, c)  # eq. 4.17
-            G_du, H_du = tendon_G(du)
-            f_t = R @ (a + G_du)
-            l_t = R @ (b + H_du)
-        dp = R @ v
-        dR = R @ _hat(u)
-        dn = -f_e - f_t
-        dm = -_cross(dp, n) - l_e - l_t
-        return jnp.concatenate([dp, dR.reshape(9), dn, dm])
+            c_i = r_cross(jnp.broadcast_to(du[:, None], t.shape))
+            g_i = k * (c_i - t * jnp.sum(t * c_i, axis=0, keepdims=True))
+            GH = jnp.sum(jnp.concatenate([g_i, r_cross(g_i)]), axis=1)
+            body = jnp.stack([a - GH[:3], b - GH[3:]], axis=1)
+        f_l = _mm(R, body)
+        return f_l[:, 0], f_l[:, 1]
+
+    def _strains(self, R_t, n, m, u_star):
+        """Body-frame $v$, $u$ (eq. 2.12) as arrays; `u_star` (3, ...) may carry a
+        trailing axis over tendons, and so do $u$ and $v$ then."""
+        rod = self.backbone
+        Rt_m = _mv(R_t, m)
+        u = (Rt_m / rod.bending_torsion_stiffness).reshape(
+            (3,) + (1,) * (u_star.ndim - 1)
+        ) + u_star
+        e3 = jnp.asarray(_E3, R_t.dtype)
+        if rod.shear_extension:
+            v = _mv(R_t, n) / rod.shear_extension_stiffness + e3
+        else:
+            v = e3
+        return v.reshape((3,) + (1,) * (u.ndim - 1)), u
+
+    def _termination_loads(self, which, y, q):
+        """Force and moment (global frame, each (3, len(which))) that the tendons
+        `which` (a static list) apply where they end, from the state just before their
+        ends (eq. 4.18, 4.19):
+        $F_i = -\\tau_i \\dot p_i / \\|\\dot p_i\\|$, $L_i = (R r_i) \\times F_i$."""
+        rod = self.backbone
+        idx = np.asarray(which, dtype=int)
+        s = self.ends[idx]
+        R = y[3:12].reshape(3, 3)
+        # The precurvature look-up at a section end picks the section before it.
+        u_star = jax.vmap(rod._precurvature)(s).T  # (3, tendons)
+        v, u = self._strains(R.T, y[12:15], y[15:18], u_star)
+        X = route_samples([self.routes[i] for i in which], s)
+        rx, ry, dx, dy = X[0], X[1], X[2], X[3]
+        pb = jnp.stack([-(u[2] * ry) + dx, u[2] * rx + dy, u[0] * ry - u[1] * rx]) + v
+        norm = jnp.sqrt(jnp.sum(pb * pb, axis=0, keepdims=True))
+        F = (-q[idx][None, :] * _mm(R, pb)) / norm
+        Rr = R[:, 0:1] * rx[None, :] + R[:, 1:2] * ry[None, :]
+        return F, _cross(Rr, F)
 
     def termination_load(self, i: int, y, q):
         """Force and moment (global frame) that tendon `i` applies where it ends, from
         the state just before its end (eq. 4.18, 4.19):
         $F_i = -\\tau_i \\dot p_i / \\|\\dot p_i\\|$, $L_i = (R r_i) \\times F_i$."""
-        rod = self.backbone
-        s = self.ends[i]
-        R = y[3:12].reshape(3, 3)
-        # The precurvature look-up at a section end picks the section before it.
-        v, u = rod.strains(y, s)
-        r, dr, _ = self.routes[i](s)
-        pb = _cross(u, r) + dr + v
-        F = -q[i] * (R @ pb) / jnp.sqrt(pb @ pb)
-        L = _cross(R @ r, F)
-        return F, L
+        F, L = self._termination_loads([i], y, q)
+        return F[:, 0], L[:, 0]
 
     def jump(self, k, s, y, q, load):
         """The transition at interior breakpoint `k` (eq. 4.18–4.20).
@@ -362,37 +436,38 @@ class TendonRobot(AbstractRobotModel):
             moment = jnp.sum(
                 jnp.where(is_load[:, None], load.point_moments, 0.0), axis=0
             )
-        ends_here = {
-            i: which == num_bounds + num_points + j for j, i in enumerate(self.early)
-        }
+        early = list(self.early)
+        # here[j]: early tendon j ends at this breakpoint.
+        here = which == num_bounds + num_points + jnp.arange(len(early))
+        if early:
+            F, L = self._termination_loads(early, y, q)
+            F = jnp.sum(jnp.where(here[None, :], F, 0.0), axis=1)
+            L = jnp.sum(jnp.where(here[None, :], L, 0.0), axis=1)
         if self.tendon_model == "point_moment":
-            for i, here in ends_here.items():
-                _, L = self.termination_load(i, y, q)
-                moment = moment + jnp.where(here, L, 0.0)
+            if early:
+                moment = moment + L
             # Eq. 4.20: n(σ+) = n(σ-) - F(σ), m(σ+) = m(σ-) - L(σ).
             return y.at[12:15].add(-force).at[15:18].add(-moment)
 
         section_ends = jnp.cumsum(rod.section_lengths)[:-1]
         u_star_before = rod.section_curvatures[jnp.sum(s > section_ends)]
         u_star_after = rod.section_curvatures[jnp.sum(s >= section_ends)]
-        tau_before, tau_after = [], []
-        for i in range(self.num_tendons):
-            if i in ends_here:
-                reaches = jnp.where(s <= self.ends[i], q[i], 0.0)
-                tau_before.append(reaches)
-                tau_after.append(jnp.where(ends_here[i], 0.0, reaches))
-            else:
-                tau_before.append(q[i])
-                tau_after.append(q[i])
-        tau_before, tau_after = jnp.stack(tau_before), jnp.stack(tau_after)
-        routes = self._route_samples(s)
+        tau_before, tau_after = q, q
+        if early:
+            mask = self._early_mask()
+            ends_here = jnp.zeros(self.num_tendons, bool).at[np.asarray(early)].set(here)
+            reaches = jnp.where(s <= self.ends, q, 0.0)
+            tau_before = jnp.where(mask, reaches, q)
+            tau_after = jnp.where(mask, jnp.where(ends_here, 0.0, reaches), q)
+        X = route_samples(self.routes, s)
+        zero = jnp.zeros_like(X[0])
+        routes = (jnp.stack([X[0], X[1], zero], 1), jnp.stack([X[2], X[3], zero], 1))
         total_before = self._section_wrench(y, tau_before, u_star_before, routes)
         target = total_before - jnp.concatenate([force, moment])
         # Start from eq. 4.20 with the termination loads of eq. 4.18–4.19.
         x = y[12:18] - jnp.concatenate([force, moment])
-        for i, here in ends_here.items():
-            F, L = self.termination_load(i, y, q)
-            x = x - jnp.where(here, jnp.concatenate([F, L]), 0.0)
+        if early:
+            x = x - jnp.concatenate([F, L])
 
         def balance(x):
             after = y.at[12:18].set(x)
@@ -406,7 +481,11 @@ class TendonRobot(AbstractRobotModel):
 
     def _section_wrench(self, y, tau, u_star, routes):
         """$[n + \\sum_i \\tau_i t_i;\\ m + \\sum_i (R r_i) \\times \\tau_i t_i]$: the
-        wrench carried across a cross section by the backbone and the tendons together."""
+        wrench carried across a cross section by the backbone and the tendons together.
+
+        Written with Levi-Civita contractions: `jump` differentiates it inside its
+        Newton loop, under the shooting Jacobian, and there the few dot kernels make a
+        smaller program than the written-out arithmetic of the vector field."""
         rod = self.backbone
         R = y[3:12].reshape(3, 3)
         n, m = y[12:15], y[15:18]
@@ -414,22 +493,21 @@ class TendonRobot(AbstractRobotModel):
         v = jnp.asarray(_E3, y.dtype)
         if rod.shear_extension:
             v = v + (R.T @ n) / rod.shear_extension_stiffness
-        r, dr, _ = routes
-        pb = _cross(u[None, :], r) + dr + v[None, :]
+        r, dr = routes
+        pb = _cross_lc(u[None, :], r) + dr + v[None, :]
         pull = tau[:, None] * pb / jnp.sqrt(jnp.sum(pb * pb, axis=-1, keepdims=True))
         return jnp.concatenate(
-            [n + R @ jnp.sum(pull, axis=0), m + R @ jnp.sum(_cross(r, pull), axis=0)]
+            [n + R @ jnp.sum(pull, axis=0), m + R @ jnp.sum(_cross_lc(r, pull), axis=0)]
         )
 
     def residual(self, y_end, q, load):
         force, moment = load.tip_force, load.tip_moment
-        for i in range(self.num_tendons):
-            if i in self.early:
-                continue
-            F, L = self.termination_load(i, y_end, q)
+        at_tip = [i for i in range(self.num_tendons) if i not in self.early]
+        if at_tip:
+            F, L = self._termination_loads(at_tip, y_end, q)
             if self.tendon_model == "coupled":
-                force = force + F
-            moment = moment + L
+                force = force + jnp.sum(F, axis=1)
+            moment = moment + jnp.sum(L, axis=1)
         return jnp.concatenate([y_end[12:15] - force, y_end[15:18] - moment])
 
     def residual_scale(self, q, load):
@@ -450,27 +528,24 @@ class TendonRobot(AbstractRobotModel):
         force = load.tip_force + L * f + jnp.sum(load.point_forces, axis=0)
         moment = (
             load.tip_moment
-            + _cross(L * axis, load.tip_force)
-            + _cross(0.5 * L**2 * axis, f)
+            + jnp.cross(L * axis, load.tip_force)
+            + jnp.cross(0.5 * L**2 * axis, f)
             + jnp.sum(load.point_moments, axis=0)
         )
         if load.num_point_loads:
             arms = load.point_arc_lengths[:, None] * axis[None, :]
-            moment = moment + jnp.sum(jax.vmap(_cross)(arms, load.point_forces), axis=0)
-        e3 = jnp.asarray(_E3, p0.dtype)
-        for i, route in enumerate(self.routes):
-            if self.tendon_model == "coupled":
-                # The tendon crosses the base section carrying τ_i along its tangent.
-                r, dr, _ = route(jnp.zeros((), p0.dtype))
-                t = dr + e3
-                t = t / jnp.sqrt(t @ t)
-                force = force - q[i] * (R0 @ t)
-                moment = moment - q[i] * (R0 @ _cross(r, t))
-            else:
-                r, dr, _ = route(self.ends[i])
-                t = dr + e3
-                t = t / jnp.sqrt(t @ t)
-                moment = moment - q[i] * (R0 @ _cross(r, t))
+            moment = moment + jnp.sum(jnp.cross(arms, load.point_forces), axis=0)
+        # The tendons cross the base section (coupled) or end (point moment) carrying
+        # τ_i along their tangents (straight robot: e3 + dr_i).
+        s = jnp.zeros((), p0.dtype) if self.tendon_model == "coupled" else self.ends
+        X = route_samples(self.routes, s)
+        rx, ry = X[0], X[1]
+        t = jnp.stack([X[2], X[3], jnp.ones_like(rx)])
+        t = t / jnp.sqrt(jnp.sum(t * t, axis=0, keepdims=True))
+        r_t = jnp.stack([ry * t[2], -(rx * t[2]), rx * t[1] - ry * t[0]])
+        if self.tendon_model == "coupled":
+            force = force - jnp.sum(q[None, :] * _mm(R0, t), axis=1)
+        moment = moment - jnp.sum(q[None, :] * _mm(R0, r_t), axis=1)
         del p0
         return jnp.concatenate([force, moment])
 

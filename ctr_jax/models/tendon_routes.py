@@ -61,6 +61,25 @@ class AbstractRoute(eqx.Module):
     def kind(self) -> str:
         """The route's name in robot files."""
 
+    def _samples(self, s):
+        """$(x, y, \\dot x, \\dot y, \\ddot x, \\ddot y)$ at `s`: the planar entries of
+        `__call__` (the $z$ entries are zero). Built-in routes compute them directly;
+        they are what [`route_samples`][] evaluates, vectorised over routes of a kind."""
+        r, dr, ddr = self(s)
+        return r[0], r[1], dr[0], dr[1], ddr[0], ddr[1]
+
+    @classmethod
+    def _stack_group(cls, routes):
+        """One route of this kind whose array fields carry a leading axis over
+        `routes` (all of this kind, with fields of equal shapes: see `_group_key`)."""
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *routes)
+
+    def _group_key(self):
+        """Routes with the same key are evaluated together, by one `jax.vmap`."""
+        return (type(self),) + tuple(
+            jnp.shape(x) for x in jax.tree.leaves(self)
+        )
+
 
 class StraightRoute(AbstractRoute):
     """A tendon parallel to the backbone at a fixed offset, $r = [x, y, 0]$ (Table
@@ -87,6 +106,10 @@ class StraightRoute(AbstractRoute):
         r = _planar(self.offset[0], self.offset[1])
         zero = jnp.zeros(3, r.dtype)
         return r, zero, zero
+
+    def _samples(self, s):
+        zero = jnp.zeros_like(self.offset[0])
+        return self.offset[0], self.offset[1], zero, zero, zero, zero
 
     def radius_range(self, end):
         radius = float(np.hypot(*np.asarray(self.offset)))
@@ -121,14 +144,22 @@ class HelicalRoute(AbstractRoute):
         self.phase = _as_float(phase)
 
     def __call__(self, s):
+        x, y, dx, dy, ddx, ddy = self._samples(s)
+        return _planar(x, y), _planar(dx, dy), _planar(ddx, ddy)
+
+    def _samples(self, s):
         rate = 2.0 * jnp.pi * self.turns_per_length
         theta = rate * s + self.phase
         c, sn = jnp.cos(theta), jnp.sin(theta)
         rho = self.radius
-        r = _planar(rho * c, rho * sn)
-        dr = _planar(-rho * rate * sn, rho * rate * c)
-        ddr = _planar(-rho * rate**2 * c, -rho * rate**2 * sn)
-        return r, dr, ddr
+        return (
+            rho * c,
+            rho * sn,
+            -rho * rate * sn,
+            rho * rate * c,
+            -rho * rate**2 * c,
+            -rho * rate**2 * sn,
+        )
 
     def radius_range(self, end):
         radius = abs(float(self.radius))
@@ -175,15 +206,39 @@ class PolynomialAngleRoute(AbstractRoute):
         return theta, d1, d2
 
     def __call__(self, s):
+        x, y, dx, dy, ddx, ddy = self._samples(s)
+        return _planar(x, y), _planar(dx, dy), _planar(ddx, ddy)
+
+    def _samples(self, s):
         theta, d1, d2 = self._angle(s)
         c, sn = jnp.cos(theta), jnp.sin(theta)
         rho = self.radius
-        r = _planar(rho * c, rho * sn)
-        dr = _planar(-rho * d1 * sn, rho * d1 * c)
-        ddr = _planar(
-            -rho * (d2 * sn + d1**2 * c), rho * (d2 * c - d1**2 * sn)
+        return (
+            rho * c,
+            rho * sn,
+            -rho * d1 * sn,
+            rho * d1 * c,
+            -rho * (d2 * sn + d1**2 * c),
+            rho * (d2 * c - d1**2 * sn),
         )
-        return r, dr, ddr
+
+    def _group_key(self):
+        # Any degree: the group pads its coefficients with leading zeros of the
+        # highest orders, which leaves Horner's scheme exact (0 * s + 0 = 0).
+        return (type(self),)
+
+    @classmethod
+    def _stack_group(cls, routes):
+        degree = max(rt.coefficients.shape[0] for rt in routes)
+        padded = [
+            eqx.tree_at(
+                lambda rt: rt.coefficients,
+                rt,
+                jnp.pad(rt.coefficients, (0, degree - rt.coefficients.shape[0])),
+            )
+            for rt in routes
+        ]
+        return super()._stack_group(padded)
 
     def radius_range(self, end):
         radius = abs(float(self.radius))
@@ -255,6 +310,40 @@ class TabulatedRoute(AbstractRoute):
         r = np.asarray(jax.vmap(lambda t: self(t)[0])(jnp.asarray(grid)))
         radius = np.hypot(r[:, 0], r[:, 1])
         return float(radius.min()), float(radius.max())
+
+
+def route_samples(routes, s) -> Float[Array, "6 routes"]:
+    """$[x, y, \\dot x, \\dot y, \\ddot x, \\ddot y]$ of every route of `routes` at
+    `s` (a scalar, or one arc length per route), shape (6, routes): the planar entries
+    of $r_i, \\dot r_i, \\ddot r_i$ (their $z$ entries are zero).
+
+    Routes of one kind (and of equal parameter shapes) are evaluated together by one
+    `jax.vmap` over their stacked parameters, so the traced program holds one
+    evaluation per kind rather than one per tendon."""
+    s = jnp.asarray(s)
+    groups: dict = {}
+    for i, route in enumerate(routes):
+        groups.setdefault(route._group_key(), []).append(i)
+    blocks, order = [], []
+    for indices in groups.values():
+        members = [routes[i] for i in indices]
+        stacked = type(members[0])._stack_group(members)
+        if s.ndim == 0:
+            at = s
+            axes = (0, None)
+        else:
+            at = s[np.asarray(indices)] if len(indices) < len(routes) else s
+            axes = (0, 0)
+        blocks.append(
+            jax.vmap(lambda rt, t: jnp.stack(rt._samples(t)), in_axes=axes, out_axes=1)(
+                stacked, at
+            )
+        )
+        order.extend(indices)
+    out = blocks[0] if len(blocks) == 1 else jnp.concatenate(blocks, axis=1)
+    if order != sorted(order):
+        out = out[:, np.argsort(np.asarray(order))]
+    return out
 
 
 def _natural_spline_moments(s, values):
