@@ -29,7 +29,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .._load import Load
 from .integrate import AbstractIntegrator, integrate
 from .problem import AbstractRobotModel
-from .shooting import Newton
+from .shooting import Newton, _norm
 from .solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON
 
 _BATCH = "batch"
@@ -100,10 +100,6 @@ def _start(guess, num_states):
         converged=jnp.asarray(False),
         stuck=jnp.asarray(False),
     )
-
-
-def _norm(r):
-    return jnp.where(jnp.all(jnp.isfinite(r)), jnp.max(jnp.abs(r)), jnp.inf)
 
 
 def _finite_or_zero(a):
@@ -378,10 +374,11 @@ def _continuation(passes, model, q, load, rows):
         x_good = st.x.copy()
         step = np.full(m, 0.125)
         while np.any(alive & (good < 1.0)):
-            act = np.flatnonzero(alive & (good < 1.0))
-            target = np.minimum(good[act] + step[act], 1.0)
-            qf, lf = problem(np.where(alive & (good < 1.0), np.minimum(good + step, 1.0),
-                                      good))
+            going = alive & (good < 1.0)
+            act = np.flatnonzero(going)
+            fractions = np.where(going, np.minimum(good + step, 1.0), good)
+            target = fractions[act]
+            qf, lf = problem(fractions)
             st = passes.run(qf[act], _take(lf, act), x_good[act])
             evaluations[todo[act]] += st.iterations + 1
             ok = st.converged
