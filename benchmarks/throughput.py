@@ -13,7 +13,8 @@ coupled and the point-moment model), with the model's default integrator:
   a subprocess each); `compile_s`: first call minus a compiled call of the same size;
   `converged`: fraction converged.
 - `warm_chain_per_s`: `ctr_jax.realtime_solver(jacobians=False)` chained along a path
-  through actuation space (each solve warm-started from the last), pinned to one core.
+  through actuation space (each solve warm-started from the last solution and its
+  shooting Jacobian), pinned to one core.
 - `warm_solve_J_C_us`: `realtime_solver` with J and C on the same path, median µs per
   call, pinned; `realtime_compile_s`.
 - `max_tip_error_m`: largest tip distance, over up to 200 converged samples, from the
@@ -122,24 +123,27 @@ def single(name, model, load, integrator, q, sol):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     from ctr_jax import workspace
 
-    unit = np.linspace(0.3, 0.7, 400)[:, None] * np.ones((1, model.num_actuators))
-    unit[:, ::2] = unit[:, ::2][::-1]
-    path = np.asarray(jax.vmap(model.actuation_from_unit)(jnp.asarray(unit)))
-    del workspace
+    # A straight path between two random admissible actuations (admissible sets are
+    # convex), 400 calls.
+    ends = np.asarray(workspace.draw_actuations(model, 2, scheme="random", seed=1))
+    path = ends[0] + np.linspace(0.0, 1.0, 400)[:, None] * (ends[1] - ends[0])
     wrench = jnp.asarray(load.tip_wrench)
     start = ctr_jax.solve(model, path[0], load, integrator=integrator, dense=False)
     for label, jac in (("warm_chain", False), ("warm_solve_J_C", True)):
         step = ctr_jax.realtime_solver(model, load, integrator=integrator, jacobians=jac)
         t0 = time.perf_counter()
         res = jax.block_until_ready(step(path[0], wrench, jnp.array(start.unknowns)))
+        # The second call compiles the quasi-Newton variant (with a shooting Jacobian).
+        res = jax.block_until_ready(step(path[0], wrench, res.unknowns, res.newton_jacobian))
         compile_s = time.perf_counter() - t0
-        times, conv, u = [], 0, res.unknowns
+        times, conv, its = [], 0, []
         for qk in path:
             t0 = time.perf_counter()
-            res = step(qk, wrench, u)
-            u = jax.block_until_ready(res.unknowns)
+            res = step(qk, wrench, res.unknowns, res.newton_jacobian)
+            jax.block_until_ready(res.unknowns)
             times.append(time.perf_counter() - t0)
             conv += bool(res.converged)
+            its.append(int(res.iterations))
         times = np.asarray(times[10:])
         if jac:
             out["warm_solve_J_C_us"] = float(np.median(times) * 1e6)
@@ -148,6 +152,7 @@ def single(name, model, load, integrator, q, sol):
             out["warm_chain_per_s"] = float(1.0 / np.mean(times))
             out["warm_chain_us_median"] = float(np.median(times) * 1e6)
         out[f"{label}_converged"] = conv / len(path)
+        out[f"{label}_mean_iterations"] = float(np.mean(its))
     if name.startswith("ctr_loaded"):
         sys.path.insert(0, str(HERE))
         from workspace import scipy_ctr

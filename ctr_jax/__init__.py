@@ -3,6 +3,7 @@
 import importlib.metadata
 
 from . import _lie as lie
+from . import _xla
 from . import analytic as analytic
 from . import calibration as calibration
 from . import equilibria as equilibria
@@ -48,6 +49,9 @@ from .models.tendon_routes import TabulatedRoute as TabulatedRoute
 from .plot import plot_solution as plot_solution
 from .realtime import RealtimeResult as RealtimeResult
 from .realtime import realtime_solver as realtime_solver
+
+# Before any computation starts JAX's CPU backend (importing computes nothing).
+_xla.configure()
 
 try:
     __version__ = importlib.metadata.version("ctr_jax")

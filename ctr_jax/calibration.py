@@ -25,7 +25,7 @@ import numpy as np
 import optax
 from jaxtyping import Array, Bool, Float
 
-from ._core.integrate import AbstractIntegrator
+from ._core.integrate import AbstractIntegrator, batched_integrator, resolve_integrator
 from ._core.problem import AbstractRobotModel
 from ._core.shooting import Newton
 from ._core.solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON, solve
@@ -387,6 +387,8 @@ def make_loss(model, free, data, *, loss="euclidean", huber_delta=1e-3,
     nominals = [p.where(model) for p in free]
     rho = _robust(loss, huber_delta)
     loads = data.loads()
+    # The experiments are solved as one vectorised batch.
+    integrator = batched_integrator(resolve_integrator(model, integrator))
 
     def objective(z, guesses):
         m = _apply(model, free, z, nominals)
@@ -509,6 +511,8 @@ def predict_experiments(model, data: Experiments, *, integrator=DEFAULT_INTEGRAT
                         newton=DEFAULT_NEWTON):
     """Model predictions at the measured arc lengths of every experiment:
     returns (points (E, M, 3), converged (E,))."""
+    integrator = batched_integrator(resolve_integrator(model, integrator))
+
     def one(q, load, s):
         sol = solve(model, q, load, integrator=integrator, newton=newton)
         return backbone_at(model, sol, q, load, s), sol.converged
@@ -566,6 +570,7 @@ def fit_least_squares(
     nominals = [p.where(model) for p in free]
     z0, unravel = ravel_pytree([p.transform.initial(n) for p, n in zip(free, nominals)])
     loads = data.loads()
+    integrator = batched_integrator(resolve_integrator(model, integrator))
 
     def residuals(zf, guesses):
         m = _apply(model, free, unravel(zf), nominals)

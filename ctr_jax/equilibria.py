@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ._core.integrate import AbstractIntegrator
+from ._core.integrate import AbstractIntegrator, batched_integrator, resolve_integrator
 from ._core.shooting import Newton
 from ._core.solve import DEFAULT_INTEGRATOR, Solution, solve
 from ._load import Load
@@ -68,6 +68,7 @@ def default_guesses(model, num_guesses: int = 64, *, key=0, scale=None):
 
 @eqx.filter_jit
 def _solve_batch(model, q, load, guesses, integrator, newton):
+    integrator = batched_integrator(resolve_integrator(model, integrator))
     return jax.vmap(
         lambda g: solve(model, q, load, guess=g, integrator=integrator, newton=newton)
     )(guesses)

@@ -2,18 +2,26 @@
 
 ```python
 step = ctr_jax.realtime_solver(robot)              # compiles on the first call
-out = step(q, tip_wrench, out.unknowns)            # no Python work per call
+out = step(q, tip_wrench, out.unknowns, out.newton_jacobian)   # no Python work per call
 out.tip_position, out.spatial_jacobian, out.spatial_compliance
 ```
 
 [`realtime_solver`][] returns a plain `jax.jit`-compiled function of arrays only
-(actuation, tip wrench, warm-start unknowns): no pytree flattening of a model, no
-`equinox` filtering, no host work per call. Inside, Newton runs from the warm start
-for at most `max_iterations` iterations (a `while_loop` that stops at convergence),
-then one forward-mode integration with the unknowns, the actuation and the tip wrench
-as tangents gives the spatial Jacobian $J^s$ (eq. 5.8) and compliance $C^s$ (eq. 5.9)
-by the implicit function theorem at the root, exactly as
-[`ctr_jax.jacobians`][] defines them.
+(actuation, tip wrench, warm-start unknowns and, optionally, the last call's
+shooting Jacobian): no pytree flattening of a model, no `equinox` filtering, no host
+work per call.
+
+Inside, with a shooting Jacobian from the last call, Newton runs as quasi-Newton
+iterations $y_u \\leftarrow y_u - B_u^{-1} b(y_u)$ from that matrix, kept up to date
+by Broyden's rank-one update: each costs one integration, against one forward-mode
+pass (several integrations' worth) for a Newton iteration. When an iteration fails to
+halve the residual, or without a matrix, damped Newton runs from the best point (at
+most `max_iterations` iterations, a `while_loop` that stops at convergence). Then one
+forward-mode integration with the unknowns, the actuation and the tip wrench as
+tangents gives the spatial Jacobian
+$J^s$ (eq. 5.8) and compliance $C^s$ (eq. 5.9) by the implicit function theorem at
+the root, exactly as [`ctr_jax.jacobians`][] defines them, and the shooting Jacobian
+$B_u$ for the next call.
 """
 
 import equinox as eqx
@@ -30,7 +38,7 @@ from ._core.sensitivity import (
     spatial_twists,
     unpack_parameters,
 )
-from ._core.shooting import Newton, _newton_step, _scaled_residual
+from ._core.shooting import Newton, _newton_step, _norm, _scaled_residual
 from ._core.solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON
 from ._load import Load
 
@@ -46,7 +54,10 @@ class RealtimeResult(eqx.Module):
       (base frame), as in [`ctr_jax.Jacobians`][]; `body_jacobian`, `body_compliance`:
       $\\mathrm{Ad}_{g^{-1}}$ times them. `None` with `jacobians=False`.
     - `unknowns`: $y_u(0)$, to warm-start the next call.
-    - `converged`, `residual_norm` (scaled), `iterations` (Newton iterations).
+    - `newton_jacobian`: $B_u$, the Jacobian of the scaled shooting residual with
+      respect to the unknowns near the root, for the next call's quasi-Newton iterations.
+    - `converged`, `residual_norm` (scaled), `iterations` (Newton and quasi-Newton
+      iterations).
     """
 
     tip_position: Float[Array, "3"]
@@ -56,6 +67,7 @@ class RealtimeResult(eqx.Module):
     body_jacobian: Float[Array, "6 actuation"] | None
     body_compliance: Float[Array, "6 6"] | None
     unknowns: Float[Array, " unknowns"]
+    newton_jacobian: Float[Array, "unknowns unknowns"]
     converged: Bool[Array, ""]
     residual_norm: Float[Array, ""]
     iterations: Int[Array, ""]
@@ -87,6 +99,43 @@ def _warm_newton(model, integrator, q, load, guess, tol, max_iterations, max_bac
     return x, nrm, y_end, its
 
 
+def _broyden(fn, x, B, tol, max_iterations):
+    """Quasi-Newton iterations from `x` with the Jacobian estimate `B` and Broyden's
+    rank-one update after every step (one integration each): stop when converged, when
+    an iteration fails to halve the norm (the best point is kept), or after
+    `max_iterations`. Returns (x, norm, distal state, iterations, updated B)."""
+    r, y = fn(x)
+    nrm = _norm(r)
+    carry = (x, nrm, y, r, B, jnp.asarray(0, jnp.int32), nrm <= tol)
+
+    def body(c):
+        x, nrm, y, r, B, k, _ = c
+        d = jnp.linalg.solve(B, -r)
+        d = jnp.where(jnp.all(jnp.isfinite(d)), d, 0.0)
+        x_new = x + d
+        r_new, y_new = fn(x_new)
+        n_new = _norm(r_new)
+        dd = jnp.dot(d, d)
+        B_new = B + jnp.outer(r_new - r - B @ d, d) / jnp.where(dd > 0, dd, 1.0)
+        B_new = jnp.where(jnp.all(jnp.isfinite(B_new)) & (dd > 0), B_new, B)
+        better = n_new < nrm
+        stop = (n_new <= tol) | ~(n_new <= 0.5 * nrm)
+        return (
+            jnp.where(better, x_new, x),
+            jnp.where(better, n_new, nrm),
+            jnp.where(better, y_new, y),
+            jnp.where(better, r_new, r),
+            B_new,
+            k + 1,
+            stop,
+        )
+
+    x, nrm, y, _, B, k, _ = jax.lax.while_loop(
+        lambda c: (~c[6]) & (c[5] < max_iterations), body, carry
+    )
+    return x, nrm, y, k, B
+
+
 def realtime_solver(
     model: AbstractRobotModel,
     load: Load | None = None,
@@ -109,11 +158,13 @@ def realtime_solver(
     - `max_iterations`: Newton iterations at most per call (static).
     - `jacobians`: also return $J$ and $C$ (default); `False` for the tip pose alone.
 
-    **Returns:** a function of arrays `step(q, tip_wrench, guess)`: `q` shape
-    (n_q,), `tip_wrench` = $[F; L]$ shape (6,) in the base frame, `guess` shape
-    (n_u,) (e.g. the previous call's `unknowns`; `model.initial_guess(q, load)` for a
-    cold start). Compiled with `jax.jit` on its first call; every later call with arrays
-    of the same shapes runs the compiled program.
+    **Returns:** a function of arrays `step(q, tip_wrench, guess, newton_jacobian=None)`:
+    `q` shape (n_q,), `tip_wrench` = $[F; L]$ shape (6,) in the base frame, `guess`
+    shape (n_u,) (e.g. the previous call's `unknowns`; `model.initial_guess(q, load)`
+    for a cold start), `newton_jacobian` shape (n_u, n_u) (the previous call's, for
+    quasi-Newton iterations; `None`: damped Newton from the start). Compiled with `jax.jit`
+    on its first call (once with and once without a Jacobian); every later call with
+    arrays of the same shapes runs the compiled program. Returns a [`RealtimeResult`][].
     """
     if load is None:
         load = Load()
@@ -123,12 +174,28 @@ def realtime_solver(
         raise ValueError(f"max_iterations must be a positive integer, got {max_iterations!r}")
     n_q = model.num_actuators
 
-    def step(q, tip_wrench, guess):
+    def step(q, tip_wrench, guess, newton_jacobian=None):
         q = jnp.asarray(q, guess.dtype)
         ld = load.with_tip_wrench(jnp.asarray(tip_wrench, guess.dtype))
         tol = newton.tolerance(guess.dtype)
-        x, nrm, y_end, its = _warm_newton(model, integrator, q, ld, guess, tol, max_iterations,
-                                   newton.max_backtracks)
+        fn = _scaled_residual(model, integrator, q, ld)
+
+        def newton_from(x0, its0):
+            x, nrm, y_end, its = _warm_newton(model, integrator, q, ld, x0, tol,
+                                              max_iterations, newton.max_backtracks)
+            return x, nrm, y_end, its0 + its
+
+        if newton_jacobian is None:
+            x, nrm, y_end, its = newton_from(guess, jnp.asarray(0, jnp.int32))
+            B_u = None
+        else:
+            x, nrm, y_end, its, B_u = _broyden(
+                fn, guess, jnp.asarray(newton_jacobian, guess.dtype), tol, max_iterations
+            )
+            quasi_ok = nrm <= tol
+            x, nrm, y_end, its = jax.lax.cond(
+                quasi_ok, lambda: (x, nrm, y_end, its), lambda: newton_from(x, its)
+            )
         ok = nrm <= tol
         theta = pack_parameters(q, ld)
         n_t = theta.shape[0]
@@ -139,6 +206,7 @@ def realtime_solver(
                 return (y_end, model.residual(y_end, qq, lz)), y_end
 
             (V, B), y_end = jax.jacfwd(ivp, has_aux=True)(jnp.concatenate([theta, x]))
+            B_next = B[:, n_t:] / model.residual_scale(q, ld)[:, None]
             p, R = model.pose(y_end)
             X = spatial_twists(model, y_end, eliminate_unknowns(V, B, n_t))
             Xb = body_from_spatial(p, R, X)
@@ -147,17 +215,27 @@ def realtime_solver(
         else:
             p, R = model.pose(y_end)  # the distal state of the last Newton evaluation
             mats = (None, None, None, None)
+
+            def renewed():
+                return jax.jacfwd(lambda u: fn(u)[0])(x)
+
+            # Broyden's estimate while it converges; renewed where Newton took over.
+            B_next = renewed() if B_u is None else jax.lax.cond(quasi_ok, lambda: B_u, renewed)
+        B_next = jnp.where(jnp.all(jnp.isfinite(B_next)), B_next, jnp.nan)
         return RealtimeResult(
             jnp.where(ok, p, jnp.nan),
             jnp.where(ok, R, jnp.nan),
             *mats,
             unknowns=x,
+            newton_jacobian=B_next,
             converged=ok,
             residual_norm=nrm,
             iterations=its,
         )
 
-    return jax.jit(step, donate_argnums=(2,))
+    # No buffer donation: the arguments are a few numbers (nothing to save), and a
+    # donated `out.unknowns` would be unusable after the call that took it.
+    return jax.jit(step)
 
 
 __all__ = ["RealtimeResult", "realtime_solver"]

@@ -152,6 +152,19 @@ def test_realtime_matches_jacobians(step):
                                err_msg="body Jacobian")
 
 
+def test_realtime_newton_jacobian_is_the_shooting_jacobian(step):
+    from ctr_jax._core.shooting import _scaled_residual
+
+    load = Load(tip_force=WRENCH[:3], tip_moment=WRENCH[3:])
+    out = step(Q, WRENCH, ROBOT.initial_guess(Q, load))
+    fn = _scaled_residual(ROBOT, INTEGRATOR, Q, load)
+    B = jax.jacfwd(lambda u: fn(u)[0])(out.unknowns)
+    np.testing.assert_allclose(out.newton_jacobian, B, rtol=1e-10, atol=1e-10)
+    # Warm from it, with J and C: one or two iterations along a short step.
+    nxt = step(Q.at[1].add(0.005), WRENCH, out.unknowns, out.newton_jacobian)
+    assert bool(nxt.converged) and int(nxt.iterations) <= 3
+
+
 def test_realtime_jacobian_against_finite_differences(step):
     out = step(Q, WRENCH, ROBOT.initial_guess(Q, Load()))
     J = np.asarray(out.spatial_jacobian)
@@ -175,6 +188,19 @@ def test_realtime_warm_chain_and_failure():
     for k in range(1, 4):
         out = step(Q.at[0].add(0.01 * k), WRENCH, out.unknowns)
         assert bool(out.converged) and int(out.iterations) <= 2, "warm starts converge fast"
+    # With the last call's shooting Jacobian: Broyden iterations, one integration each.
+    for k in range(4, 8):
+        out = step(Q.at[0].add(0.01 * k), WRENCH, out.unknowns, out.newton_jacobian)
+        assert bool(out.converged) and int(out.iterations) <= 6
+    ref = step(Q.at[0].add(0.07), WRENCH, ROBOT.initial_guess(Q, Load()))
+    np.testing.assert_allclose(out.tip_position, ref.tip_position, atol=1e-9,
+                               err_msg="quasi-Newton and Newton reach the same root")
+    # A useless matrix costs time, not the answer: damped Newton takes over.
+    junk = step(Q.at[0].add(0.3), WRENCH, out.unknowns, jnp.eye(out.unknowns.shape[0]))
+    assert bool(junk.converged)
+    nan = step(Q.at[0].add(0.3), WRENCH, junk.unknowns, jnp.full_like(out.newton_jacobian,
+                                                                      jnp.nan))
+    assert bool(nan.converged)
     bad = step(Q, WRENCH.at[0].set(jnp.nan), out.unknowns)
     assert not bool(bad.converged) and bool(jnp.all(jnp.isnan(bad.tip_position)))
     with pytest.raises(ValueError, match="max_iterations"):

@@ -27,7 +27,7 @@ from jax.sharding import Mesh, PartitionSpec
 from jaxtyping import Array, Bool, Float, Int
 
 from .._load import Load
-from .integrate import AbstractIntegrator, integrate
+from .integrate import AbstractIntegrator, batched_integrator, integrate, resolve_integrator
 from .problem import AbstractRobotModel
 from .shooting import Newton, _norm
 from .solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON
@@ -465,6 +465,7 @@ def solve_batch(
         raise ValueError(f"min_bucket = {min_bucket} > max_bucket = {max_bucket}")
     n = q.shape[0]
     load = _batch_load(load, n)
+    integrator = batched_integrator(resolve_integrator(model, integrator))
     mesh = _mesh(devices)
     ndev = mesh.devices.size
     nu = model.num_unknowns

@@ -6,6 +6,7 @@ the same number of steps, so array shapes do not depend on where breakpoints fal
 """
 
 import abc
+import dataclasses
 
 import diffrax
 import equinox as eqx
@@ -85,10 +86,15 @@ class FixedStep(AbstractIntegrator):
 
     - `solver`: any explicit diffrax solver; default [`RK4`][].
     - `steps_per_segment`: steps on each segment (static).
+    - `batched`: the integration runs vectorised over many samples (static; set by
+      [`ctr_jax.solve_batch`][]). A single sample's step loop is compiled as one
+      function (see `ctr_jax._xla`); a vectorised one runs faster as XLA's separate
+      kernels, which this keeps it as.
     """
 
     solver: diffrax.AbstractSolver = RK4()
     steps_per_segment: int = eqx.field(static=True, default=16)
+    batched: bool = eqx.field(static=True, default=False)
 
     def integrate_segment(self, vector_field, y0, num_nodes):
         n = self.steps_per_segment
@@ -103,6 +109,8 @@ class FixedStep(AbstractIntegrator):
             y1, _, _, state, _ = solver.step(
                 term, t0, t0 + dt, y, None, state, made_jump=False
             )
+            if self.batched:
+                y1 = _as_kernels(y1)
             return (y1, state), (y1 if num_nodes is not None else None)
 
         steps = jnp.arange(n, dtype=y0.dtype)
@@ -121,6 +129,24 @@ class FixedStep(AbstractIntegrator):
 
     def nodes_per_segment(self) -> int:
         return self.steps_per_segment + 1
+
+
+def _as_kernels(y):
+    """`y`, unchanged, through a two-element sort: XLA's CPU compiler never compiles a
+    loop that sorts as one function, so the loop around this stays a sequence of
+    vectorised kernels (the sort of two numbers per step costs nothing next to the
+    step). Adding zero times a finite number is not simplified away by XLA without
+    fast math."""
+    pair = jax.lax.sort(jnp.stack([y[..., 0], y[..., 0]], axis=-1), dimension=y.ndim - 1)
+    return y + 0.0 * (pair[..., :1] - pair[..., 1:])
+
+
+def batched_integrator(integrator: AbstractIntegrator) -> AbstractIntegrator:
+    """`integrator` marked as running vectorised over a batch (for [`FixedStep`][];
+    any other integrator is returned unchanged)."""
+    if isinstance(integrator, FixedStep) and not integrator.batched:
+        return dataclasses.replace(integrator, batched=True)
+    return integrator
 
 
 class ModelDefault(AbstractIntegrator):
