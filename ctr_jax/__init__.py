@@ -6,6 +6,7 @@ from . import _lie as lie
 from . import _xla
 from . import analytic as analytic
 from . import calibration as calibration
+from . import control as control
 from . import equilibria as equilibria
 from . import io as io
 from . import workspace as workspace
@@ -89,6 +90,7 @@ __all__ = [
     "Tube",
     "analytic",
     "calibration",
+    "control",
     "concentric_tube_robot",
     "enable_compilation_cache",
     "equilibria",

@@ -288,6 +288,20 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
             betas[0] = -unit[1] * L[0] * (1.0 - 1e-6)
         return jnp.concatenate([alpha, jnp.stack(betas)])
 
+    def actuation_constraints(self, q):
+        """The translation constraints as values $c(q) \\le 0$ (linear in $q$; the
+        rotations are free): $\\beta_i \\le 0$, $-L_i \\le \\beta_i$, every inner tube's
+        base behind the next one's ($\\beta_i \\le \\beta_{i+1}$) and its end beyond it
+        ($\\beta_{i+1} + L_{i+1} \\le \\beta_i + L_i$). For control
+        (`ctr_jax.control`)."""
+        n = self.num_tubes
+        beta = q[n:]
+        ends = beta + self.lengths
+        parts = [beta, -self.lengths - beta]
+        if n > 1:
+            parts += [beta[:-1] - beta[1:], ends[1:] - ends[:-1]]
+        return jnp.concatenate(parts)
+
     def is_admissible(self, q):
         """The constraints of `check_actuation`, traceable."""
         n = self.num_tubes
