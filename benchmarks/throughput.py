@@ -24,7 +24,8 @@ coupled and the point-moment model), with the model's default integrator:
   `benchmarks/_scipy_ctr.py` (`solve_ivp` RK45 at rtol 1e-8 + MINPACK `root`) on 10
   samples of the same actuations.
 
-Writes a JSON file and a bar chart beside it. Timings on these 2-core machines are
+Writes a JSON file (after each model, merged with the models already in it) and a bar
+chart beside it. Timings on these 2-core machines are
 noisy (±10 % batched, ±30 % single calls); compare figures from one run.
 """
 
@@ -62,6 +63,25 @@ def build(name):
     return model, Load()
 
 
+TENDON_MAX_TENSION = 5.0  # N: tensions drawn in [0, this] for a model without bounds
+
+
+def draw(model, samples, seed):
+    """Random admissible actuations: `workspace.draw_actuations` where the model
+    declares actuation bounds; else (tendon robots) tensions uniform in
+    [0, TENDON_MAX_TENSION] N."""
+    import numpy as np
+
+    from ctr_jax import workspace
+
+    try:
+        model.actuation_bounds()
+    except NotImplementedError:
+        rng = np.random.default_rng(seed)
+        return rng.uniform(0.0, TENDON_MAX_TENSION, size=(samples, model.num_actuators))
+    return np.asarray(workspace.draw_actuations(model, samples, scheme="random", seed=seed))
+
+
 def _integrator(model):
     from ctr_jax._core.solve import DEFAULT_INTEGRATOR
 
@@ -74,11 +94,10 @@ def batched(name, samples):
     import numpy as np
 
     import ctr_jax
-    from ctr_jax import workspace
 
     model, load = build(name)
     integrator = _integrator(model)
-    q = np.asarray(workspace.draw_actuations(model, samples, scheme="random", seed=0))
+    q = draw(model, samples, 0)
     t0 = time.perf_counter()
     ctr_jax.solve_batch(model, q, load, integrator=integrator)
     first = time.perf_counter() - t0
@@ -121,11 +140,9 @@ def single(name, model, load, integrator, q, sol):
     # Real-time entry point, pinned to one core, along a path through actuation space.
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-    from ctr_jax import workspace
-
     # A straight path between two random admissible actuations (admissible sets are
     # convex), 400 calls.
-    ends = np.asarray(workspace.draw_actuations(model, 2, scheme="random", seed=1))
+    ends = draw(model, 2, 1)
     path = ends[0] + np.linspace(0.0, 1.0, 400)[:, None] * (ends[1] - ends[0])
     wrench = jnp.asarray(load.tip_wrench)
     start = ctr_jax.solve(model, path[0], load, integrator=integrator, dense=False)
@@ -249,8 +266,14 @@ def main():
         print(f"{name}: " + ", ".join(
             f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in res.items()),
             flush=True)
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
+        # Written after every model, merged into the models already in the file (runs
+        # of some models update their entries only).
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        merged = json.loads(out.read_text()) if out.exists() else {}
+        merged.update(results)
+        out.write_text(json.dumps(merged, indent=2) + "\n")
+    results = json.loads(Path(args.json).read_text())
     plot(results, Path(args.json).with_suffix(".png"))
     print(f"wrote {args.json} and {Path(args.json).with_suffix('.png')}")
 

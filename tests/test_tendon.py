@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from helpers import central_difference
 
-from ctr_jax import Load, Rod, solve
+from ctr_jax import FixedStep, Load, Rod, solve
 from ctr_jax._lie import vee
 from ctr_jax._schema import RobotFileError
 from ctr_jax.io import load_robot, robot_from_dict
@@ -343,17 +343,23 @@ def test_tension_gradients_match_finite_differences():
 
 def test_high_tension_and_large_load_converge_by_continuation():
     # Out-of-plane tension far beyond the experiments (30 N: the backbone curls through
-    # about two turns) and a 1 N tip load; plain Newton from the straight guess does not
-    # get there (more than the 20 direct iterations are used), continuation in tension
-    # and load does, and the answer satisfies global equilibrium.
+    # about two turns) and a 1 N tip load. With 16 RK4 steps per segment plain Newton
+    # from the straight guess does not get there (more than the 20 direct iterations
+    # are used), continuation in tension and load does, and the answer satisfies global
+    # equilibrium.
     model = _with_weight(MIXED, WEIGHT)
     load = _load(tip_force=(-1.0, 0.5, 0.0))
     q = _q(t1=30.0)
-    sol = _solved(model, q, load)
+    sol = solve(model, q, load, integrator=FixedStep(steps_per_segment=16))
+    assert bool(sol.converged)
     assert int(sol.iterations) > 20, "this case needs continuation"
     # Curvature near 60 1/m: 16 RK4 steps per segment leave about 2e-4 N per N of
     # tension (the error scales as tension x (step x curvature)^4).
     _check_balance(model, q, load, sol, tol=4e-4)
+    # The model's default (8 fixed Dopri8 steps) is accurate enough for Newton to get
+    # there directly, and balances the loads far more closely.
+    best = _solved(model, q, load)
+    _check_balance(model, q, load, best, tol=1e-6)
 
 
 # --- outputs --------------------------------------------------------------------------

@@ -110,7 +110,7 @@ class FixedStep(AbstractIntegrator):
                 term, t0, t0 + dt, y, None, state, made_jump=False
             )
             if self.batched:
-                y1 = _as_kernels(y1)
+                y1 = _as_kernels(y1, t0)
             return (y1, state), (y1 if num_nodes is not None else None)
 
         steps = jnp.arange(n, dtype=y0.dtype)
@@ -131,14 +131,14 @@ class FixedStep(AbstractIntegrator):
         return self.steps_per_segment + 1
 
 
-def _as_kernels(y):
-    """`y`, unchanged, through a two-element sort: XLA's CPU compiler never compiles a
-    loop that sorts as one function, so the loop around this stays a sequence of
-    vectorised kernels (the sort of two numbers per step costs nothing next to the
-    step). Adding zero times a finite number is not simplified away by XLA without
-    fast math."""
-    pair = jax.lax.sort(jnp.stack([y[..., 0], y[..., 0]], axis=-1), dimension=y.ndim - 1)
-    return y + 0.0 * (pair[..., :1] - pair[..., 1:])
+def _as_kernels(y, t):
+    """`y`, unchanged, after a sort of two numbers: XLA's CPU compiler never compiles a
+    loop that sorts as one function, so the step loop around this stays a sequence of
+    vectorised kernels. The sorted pair is built from the step's time `t` (never
+    batched), so the sort is one tiny kernel per step whatever the batch size; adding
+    zero times a finite number is not simplified away by XLA without fast math."""
+    pair = jax.lax.sort(jnp.stack([t, -t]))
+    return y + (0.0 * pair[0]).astype(y.dtype)
 
 
 def batched_integrator(integrator: AbstractIntegrator) -> AbstractIntegrator:

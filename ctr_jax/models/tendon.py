@@ -232,6 +232,19 @@ class TendonRobot(AbstractRobotModel):
     def num_actuators(self) -> int:
         return self.num_tendons
 
+    def default_integrator(self):
+        """8 steps per segment of diffrax's 8th-order Dormand–Prince method (fixed
+        steps): ≤ 1 µm max tip error on the 4.4.1 prototype with random tensions up to
+        5 N on all six tendons (0.03 µm on the samples of `benchmarks/throughput.py`),
+        where 16 RK4 steps were 50–450 µm off and RK4 needs more than 64 steps
+        (`benchmarks/accuracy.py`). It also compiles in a third of RK4's time (the
+        stages run in a loop, traced once)."""
+        import diffrax
+
+        from .._core.integrate import FixedStep
+
+        return FixedStep(solver=diffrax.Dopri8(), steps_per_segment=8)
+
     def num_segments(self, load: Load) -> int:
         return self.backbone.num_segments(load) + len(self.early)
 
