@@ -55,7 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--json", action="store_true", help="print the result as one JSON object")
     solve.add_argument("--plot", metavar="FILE.png", help="draw the solved robot to a PNG")
     solve.add_argument("--nodes", type=int, default=None,
-                       help="RK4 steps per segment (default 16)")
+                       help="RK4 steps per segment (default: the robot's own choice, "
+                            "for <= 1 um at the tip)")
 
     jac = sub.add_parser(
         "jacobian", help="Jacobian and compliance matrices of one configuration",
@@ -145,13 +146,14 @@ def solution_json(model, sol) -> dict:
 
 
 def cmd_solve(args) -> int:
-    from . import FixedStep, solve
+    from . import FixedStep, ModelDefault, solve
     from .plot import plot_solution
 
     model = _load_model(args.robot)
     q = _actuation(model, args)
     load = _load(args)
-    integrator = FixedStep() if args.nodes is None else FixedStep(steps_per_segment=args.nodes)
+    integrator = (ModelDefault() if args.nodes is None
+                  else FixedStep(steps_per_segment=args.nodes))
     sol = solve(model, q, load, integrator=integrator)
     out = solution_json(model, sol)
     if args.json:
