@@ -391,6 +391,14 @@ class Trace(eqx.Module):
     converged: Array
 
 
+def _record(state, p_command, R_command, info) -> Trace:
+    """One iteration's row of a [`Trace`][]."""
+    sol = state.solution
+    return Trace(state.q, sol.tip_position, sol.tip_rotation, p_command, R_command,
+                 info.position_error, info.angle_error, info.accepted, info.snapped,
+                 info.converged)
+
+
 def track(controller: ResolvedRates, state: ControllerState, positions, rotations=None,
           *, iterations_per_pose: int = 1):
     """Run the loop along commanded frames (`positions` (T, 3), `rotations` (T, 3, 3);
@@ -409,13 +417,9 @@ def _track(controller, state, positions, rotations, iterations_per_pose):
         p, R = cmd
         for _ in range(iterations_per_pose):
             st, info = controller.step(st, p, R)
-        out = (st.q, st.solution.tip_position, st.solution.tip_rotation, p, R,
-               info.position_error, info.angle_error, info.accepted, info.snapped,
-               info.converged)
-        return st, out
+        return st, _record(st, p, R, info)
 
-    st, out = jax.lax.scan(body, state, (positions, rotations))
-    return st, Trace(*out)
+    return jax.lax.scan(body, state, (positions, rotations))
 
 
 def teleoperate(controller: ResolvedRates, state: ControllerState, master_positions,
@@ -451,13 +455,10 @@ def _teleoperate(controller, state, pm, Rm, clutch, scale):
         cmd_p = jnp.where(on, ap + aR @ p_rel, cp)
         cmd_R = jnp.where(on, aR @ R_rel, cR)
         st, info = controller.step(st, cmd_p, cmd_R)
-        out = (st.q, st.solution.tip_position, st.solution.tip_rotation, cmd_p, cmd_R,
-               info.position_error, info.angle_error, info.accepted, info.snapped,
-               info.converged)
-        return (st, ap, aR, amp, amR, cmd_p, cmd_R, on), out
+        return (st, ap, aR, amp, amR, cmd_p, cmd_R, on), _record(st, cmd_p, cmd_R, info)
 
-    c, out = jax.lax.scan(body, carry0, (pm, Rm, clutch))
-    return c[0], Trace(*out)
+    c, trace = jax.lax.scan(body, carry0, (pm, Rm, clutch))
+    return c[0], trace
 
 
 __all__ = [
