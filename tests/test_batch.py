@@ -205,3 +205,69 @@ def test_realtime_warm_chain_and_failure():
     assert not bool(bad.converged) and bool(jnp.all(jnp.isnan(bad.tip_position)))
     with pytest.raises(ValueError, match="max_iterations"):
         ctr_jax.realtime_solver(ROBOT, max_iterations=0)
+
+
+def _variants():
+    """Concentric-tube models that take the batch-last kernel, with loads that
+    exercise every term: planar and general precurvature, every torsion model,
+    distributed loads and a point load (a jump inside the integration)."""
+    from ctr_jax import PolynomialPrecurvature, Tube, TabulatedPrecurvature
+
+    pre = PolynomialPrecurvature([[8.0, 20.0], [0.0, 15.0], [0.0, 0.0]])
+    tab = TabulatedPrecurvature([0.0, 0.05, 0.1], [[10.0, 0.0, 0.0], [6.0, 4.0, 1.0],
+                                                   [2.0, 8.0, 0.0]])
+    tubes = [Tube.from_material(outer_diameter=1.0e-3, inner_diameter=0.5e-3,
+                                straight_length=0.5, curved_length=0.1, precurvature=p,
+                                youngs_modulus=60e9, shear_modulus=23.1e9)
+             for p in (pre, tab)]
+    general = ctr_jax.concentric_tube_robot([tubes[0], ROBOT.tubes[1], ROBOT.tubes[2]])
+    two = ctr_jax.concentric_tube_robot([tubes[1], ROBOT.tubes[1]])
+    heavy = Load(tip_force=(0.2, -0.1, 0.05), tip_moment=(0.0, 0.01, 0.002),
+                 distributed_force=(0.0, 0.3, -0.2), distributed_moment=(0.01, 0.0, 0.02))
+    point = Load(tip_force=(0.0, 0.05, 0.0), distributed_force=(0.0, 0.0, -0.2),
+                 point_arc_lengths=[0.12], point_forces=[[0.05, 0.1, -0.05]],
+                 point_moments=[[0.0, 0.002, 0.001]])
+    free = ROBOT.free_space()
+    return [
+        ("free transmissional", free.with_torsion_model("transmissional"), Load()),
+        ("free no torsion", free.with_torsion_model("none"), Load()),
+        ("free general precurvature", general.free_space(), Load()),
+        ("loaded general precurvature", general, heavy),
+        ("loaded tabulated, point load", two, point),
+    ]
+
+
+@pytest.mark.parametrize("name, model, load", _variants(), ids=[v[0] for v in _variants()])
+def test_batch_last_kernel_equals_the_vector_field(name, model, load):
+    # The batch-last kernel (`vector_field_rows`, used by `solve_batch`) and the
+    # single-sample vector field are one set of equations in two layouts: the
+    # integrations agree to rounding at random states (not only at roots).
+    from ctr_jax._core.integrate import _uses_rows_kernel, integrate, integrate_batch
+
+    assert model.has_rows_kernel and _uses_rows_kernel(model, INTEGRATOR), name
+    n = 6
+    q = jnp.asarray(workspace.draw_actuations(model, n, scheme="random", seed=3))
+    rng = np.random.default_rng(1)
+    u = jnp.asarray(rng.normal(scale=0.5, size=(n, model.num_unknowns)))
+    loads = jax.tree.map(lambda a: jnp.broadcast_to(jnp.asarray(a), (n, *jnp.shape(a))), load)
+    rows = integrate_batch(model, INTEGRATOR, u, q, loads)
+    one = jax.vmap(lambda ui, qi, li: integrate(model, INTEGRATOR, ui, qi, li)[0])(u, q, loads)
+    scale = 1.0 + jnp.abs(one)
+    assert float(jnp.max(jnp.abs(rows - one) / scale)) < 1e-12, name
+    if name != "loaded general precurvature":
+        return
+    # ... and so do their tangents (the Newton Jacobian of a batched pass).
+    t = jnp.asarray(rng.normal(size=u.shape))
+    d_rows = jax.jvp(lambda v: integrate_batch(model, INTEGRATOR, v, q, loads), (u,), (t,))[1]
+    d_one = jax.jvp(lambda v: jax.vmap(
+        lambda ui, qi, li: integrate(model, INTEGRATOR, ui, qi, li)[0])(v, q, loads), (u,), (t,))[1]
+    assert float(jnp.max(jnp.abs(d_rows - d_one) / (1.0 + jnp.abs(d_one)))) < 1e-10, name
+
+
+def test_models_without_rows_kernel_are_vmapped():
+    from ctr_jax._core.integrate import _uses_rows_kernel
+
+    assert not ROBOT.with_formulation("curvature").has_rows_kernel
+    assert not _uses_rows_kernel(ROBOT, ctr_jax.Adaptive())
+    rod = ctr_jax.load_robot("tendon_prototype")
+    assert not rod.has_rows_kernel

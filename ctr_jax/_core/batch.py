@@ -27,7 +27,12 @@ from jax.sharding import Mesh, PartitionSpec
 from jaxtyping import Array, Bool, Float, Int
 
 from .._load import Load
-from .integrate import AbstractIntegrator, batched_integrator, integrate, resolve_integrator
+from .integrate import (
+    AbstractIntegrator,
+    batched_integrator,
+    integrate_batch,
+    resolve_integrator,
+)
 from .problem import AbstractRobotModel
 from .shooting import Newton, _norm
 from .solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON
@@ -106,22 +111,49 @@ def _finite_or_zero(a):
     return jnp.where(jnp.all(jnp.isfinite(a)), a, 0.0)
 
 
-def _pass_one(model, integrator, q, load, it: _Iterate, iterations, tol, max_backtracks):
-    """One pass for one sample: the residual and its Jacobian at the best point (one
-    forward-mode integration), then `iterations - 1` trials that each cost one plain
-    integration, with Broyden's ("good") update of the inverse Jacobian after every
-    accepted trial and a halving of the step after every rejected one."""
-    scale = model.residual_scale(q, load)
+def _pass(model, integrator, q, load, it: _Iterate, iterations, tol, max_backtracks):
+    """One pass over a batch (every argument with a leading batch axis): the residual
+    and its Jacobian at every sample's best point (one forward-mode batched
+    integration, a tangent per unknown), then `iterations - 1` trials that each cost
+    one plain batched integration, with Broyden's ("good") update of the inverse
+    Jacobian after every accepted trial and a halving of the step after every rejected
+    one. The integrations run batch-last where the model allows
+    (`integrate_batch`); the Newton bookkeeping is per sample."""
+    scale = jax.vmap(model.residual_scale)(q, load)
+    nu = model.num_unknowns
 
-    def fn(u):
-        y_end, _, _ = integrate(model, integrator, u, q, load)
-        r = model.residual(y_end, q, load) / scale
+    def fn(U):
+        y_end = integrate_batch(model, integrator, U, q, load)
+        r = jax.vmap(model.residual)(y_end, q, load) / scale
         return r, y_end
 
-    J, (r, y) = jax.jacfwd(lambda u: (lambda out: (out[0], out))(fn(u)), has_aux=True)(it.x)
+    # d(r, y)/du_j for every sample at once: the samples are independent, so one
+    # tangent e_j per sample gives column j of every sample's Jacobian.
+    basis = jnp.broadcast_to(jnp.eye(nu, dtype=it.x.dtype)[:, None, :], (nu, *it.x.shape))
+    (r, y), (dr, _) = jax.vmap(
+        lambda t: jax.jvp(fn, (it.x,), (t,)), out_axes=((None, None), 0)
+    )(basis)
+    J = jnp.moveaxis(dr, 0, -1)  # (batch, residuals, unknowns)
+    fresh = jax.vmap(lambda i, Ji, ri, yi: _fresh(i, Ji, ri, yi, tol))(it, J, r, y)
+
+    def trial(_, st):
+        x_t = st.x + st.lam[:, None] * st.direction
+        r_t, y_t = fn(x_t)
+        return jax.vmap(lambda si, xi, ri, yi: _trial_update(si, xi, ri, yi, tol,
+                                                             max_backtracks))(st, x_t, r_t, y_t)
+
+    out = jax.lax.fori_loop(1, iterations, trial, fresh)
+    # A sample that had converged before this pass is left as it was.
+    return jax.vmap(lambda c, a, b: jax.tree.map(lambda u, v: jnp.where(c, u, v), a, b))(
+        it.converged, it, out
+    )
+
+
+def _fresh(it, J, r, y, tol):
+    """A sample's iterate after a Jacobian evaluation at its best point."""
     H = _finite_or_zero(jnp.linalg.inv(J))
     nrm = _norm(r)
-    fresh = _Iterate(
+    return _Iterate(
         x=it.x,
         r=r,
         nrm=nrm,
@@ -135,40 +167,36 @@ def _pass_one(model, integrator, q, load, it: _Iterate, iterations, tol, max_bac
         stuck=~jnp.isfinite(nrm),
     )
 
-    def trial(_, st):
-        x_t = st.x + st.lam * st.direction
-        r_t, y_t = fn(x_t)
-        n_t = _norm(r_t)
-        lam_next = 0.5 * st.lam
-        out_of_halvings = lam_next < 0.5**max_backtracks
-        accept = (n_t <= (1.0 - 1e-4 * st.lam) * st.nrm) | (out_of_halvings & (n_t < st.nrm))
-        # Broyden: H += (s - H dr) s^T H / (s^T H dr).
-        s_ = x_t - st.x
-        dr = r_t - st.r
-        Hdr = st.H @ dr
-        denom = s_ @ Hdr
-        ok = jnp.abs(denom) > 1e-300
-        H_new = st.H + jnp.outer(s_ - Hdr, s_ @ st.H) / jnp.where(ok, denom, 1.0)
-        H_new = jnp.where(ok & jnp.all(jnp.isfinite(H_new)), H_new, st.H)
-        new = _Iterate(
-            x=jnp.where(accept, x_t, st.x),
-            r=jnp.where(accept, r_t, st.r),
-            nrm=jnp.where(accept, n_t, st.nrm),
-            y=jnp.where(accept, y_t, st.y),
-            H=jnp.where(accept, H_new, st.H),
-            direction=jnp.where(accept, _finite_or_zero(-H_new @ r_t), st.direction),
-            lam=jnp.where(accept, 1.0, lam_next),
-            evaluated=st.evaluated,
-            iterations=st.iterations + 1,
-            converged=accept & (n_t <= tol),
-            stuck=(~accept) & out_of_halvings,
-        )
-        finished = st.converged | st.stuck
-        return jax.tree.map(lambda a, b: jnp.where(finished, a, b), st, new)
 
-    out = jax.lax.fori_loop(1, iterations, trial, fresh)
-    # A sample that had converged before this pass is left as it was.
-    return jax.tree.map(lambda a, b: jnp.where(it.converged, a, b), it, out)
+def _trial_update(st, x_t, r_t, y_t, tol, max_backtracks):
+    """A sample's iterate after its trial point `x_t` was evaluated."""
+    n_t = _norm(r_t)
+    lam_next = 0.5 * st.lam
+    out_of_halvings = lam_next < 0.5**max_backtracks
+    accept = (n_t <= (1.0 - 1e-4 * st.lam) * st.nrm) | (out_of_halvings & (n_t < st.nrm))
+    # Broyden: H += (s - H dr) s^T H / (s^T H dr).
+    s_ = x_t - st.x
+    dr = r_t - st.r
+    Hdr = st.H @ dr
+    denom = s_ @ Hdr
+    ok = jnp.abs(denom) > 1e-300
+    H_new = st.H + jnp.outer(s_ - Hdr, s_ @ st.H) / jnp.where(ok, denom, 1.0)
+    H_new = jnp.where(ok & jnp.all(jnp.isfinite(H_new)), H_new, st.H)
+    new = _Iterate(
+        x=jnp.where(accept, x_t, st.x),
+        r=jnp.where(accept, r_t, st.r),
+        nrm=jnp.where(accept, n_t, st.nrm),
+        y=jnp.where(accept, y_t, st.y),
+        H=jnp.where(accept, H_new, st.H),
+        direction=jnp.where(accept, _finite_or_zero(-H_new @ r_t), st.direction),
+        lam=jnp.where(accept, 1.0, lam_next),
+        evaluated=st.evaluated,
+        iterations=st.iterations + 1,
+        converged=accept & (n_t <= tol),
+        stuck=(~accept) & out_of_halvings,
+    )
+    finished = st.converged | st.stuck
+    return jax.tree.map(lambda a, b: jnp.where(finished, a, b), st, new)
 
 
 _TRACES = [0]  # times a Newton pass was traced (tests check the compiled shapes)
@@ -183,11 +211,7 @@ def _newton_pass(model, integrator, q, load, its, *, iterations, tol, max_backtr
 
     def local(params, q, load, its):
         m, integ = eqx.combine(params, static)
-
-        def one(qi, li, it):
-            return _pass_one(m, integ, qi, li, it, iterations, tol, max_backtracks)
-
-        return jax.vmap(one)(q, load, its)
+        return _pass(m, integ, q, load, its, iterations, tol, max_backtracks)
 
     spec = PartitionSpec(_BATCH)
     return jax.shard_map(
@@ -407,7 +431,7 @@ def solve_batch(
     devices=None,
     pass_iterations: int = 6,
     max_bucket: int = 128,
-    min_bucket: int = 16,
+    min_bucket: int = 4,
     neighbours: bool = True,
 ) -> BatchSolution:
     """Solve `model` at every row of `q`: thousands of configurations a second.

@@ -289,3 +289,89 @@ def _integrate_scanned(model, integrator, y, q, load, s_break, num_segments, num
     # segment), which `y_last` already is.
     del y_ends
     return y_last, s_nodes.reshape(-1), y_nodes.reshape(-1, y_nodes.shape[-1])
+
+
+def _uses_rows_kernel(model, integrator) -> bool:
+    return (
+        model.has_rows_kernel
+        and model.scan_segments
+        and isinstance(integrator, FixedStep)
+        and type(integrator.solver) is RK4
+    )
+
+
+def integrate_batch(
+    model: AbstractRobotModel,
+    integrator: AbstractIntegrator,
+    unknowns: Float[Array, "batch unknowns"],
+    q: Float[Array, "batch actuation"],
+    load: Load,
+) -> Float[Array, "batch state"]:
+    """The distal state of every sample of a batch (`load` batched alike, every field
+    with a leading batch axis).
+
+    Where the model writes its vector field on rows (`model.has_rows_kernel`) and the
+    integrator is fixed-step [`RK4`][], the batch is integrated *batch-last*: the state
+    is a tuple of `num_states` arrays of shape (batch,), the model's
+    `vector_field_rows` runs on them, and every stage is a handful of elementwise
+    kernels over the batch. Under `jax.vmap` of a single integration the same work is
+    a state of shape (batch, states) sliced, broadcast and concatenated at every
+    stage, which XLA on CPU runs 2–3× slower (`benchmarks/kernels.py`). Otherwise the
+    single-sample integration is vmapped. The results agree to rounding.
+    """
+    integrator = resolve_integrator(model, integrator)
+    if not _uses_rows_kernel(model, integrator):
+        return jax.vmap(lambda u, qq, ll: integrate(model, integrator, u, qq, ll)[0])(
+            unknowns, q, load
+        )
+    one_load = jax.tree.map(lambda a: a[0], load)
+    num_segments = model.num_segments(one_load)
+    num_states = model.num_states
+    s_break = jax.vmap(model.breakpoints)(q, load)
+    y0 = jax.vmap(model.initial_state)(unknowns, q, load)
+    rows0 = tuple(y0[:, i] for i in range(num_states))
+    n = integrator.steps_per_segment
+    dt = 1.0 / n
+
+    def segment(rows, k):
+        s0, s1 = s_break[:, k], s_break[:, k + 1]
+        h = s1 - s0
+        data = jax.vmap(
+            lambda qq, ll, a, b: model.segment_data(qq, ll, Segment(k, a, b)), out_axes=-1
+        )(q, load, s0, s1)
+
+        # The segment's length is folded into the step (dy/ds, steps of h/n in s).
+        hdt = h * dt
+        half, sixth = 0.5 * hdt, hdt / 6.0
+
+        def vf(tau, r):
+            return model.vector_field_rows(s0 + tau * h, list(r), data)
+
+        def axpy(a, r, k_):
+            return tuple(x + a * d for x, d in zip(r, k_))
+
+        def step(r, i):
+            t0 = i * dt
+            k1 = vf(t0, r)
+            k2 = vf(t0 + 0.5 * dt, axpy(half, r, k1))
+            k3 = vf(t0 + 0.5 * dt, axpy(half, r, k2))
+            k4 = vf(t0 + dt, axpy(hdt, r, k3))
+            r1 = tuple(
+                x + sixth * (a + 2.0 * b + 2.0 * c + d)
+                for x, a, b, c, d in zip(r, k1, k2, k3, k4)
+            )
+            return r1, None
+
+        rows, _ = jax.lax.scan(step, rows, jnp.arange(n, dtype=y0.dtype))
+        if num_segments > 1:
+            y = jnp.stack(rows, axis=1)
+            kk = jnp.minimum(k + 1, num_segments - 1)
+            jumped = jax.vmap(lambda yy, qq, ll, ss: model.jump(kk, ss, yy, qq, ll))(
+                y, q, load, s1
+            )
+            y = jnp.where(k + 1 < num_segments, jumped, y)
+            rows = tuple(y[:, i] for i in range(num_states))
+        return rows, None
+
+    rows, _ = jax.lax.scan(segment, rows0, jnp.arange(num_segments))
+    return jnp.stack(rows, axis=1)

@@ -89,6 +89,27 @@ class AbstractRobotModel(eqx.Module):
     ) -> State:
         """$dy/ds$ on `segment` (eq. 5.1)."""
 
+    # --- optional: a batch-last kernel ----------------------------------------------------
+
+    @property
+    def has_rows_kernel(self) -> bool:
+        """Whether the model writes its vector field on rows (`segment_data` and
+        `vector_field_rows`), which lets [`ctr_jax.solve_batch`][] integrate a batch
+        with the batch as the last axis of every state entry. Default: no."""
+        return False
+
+    def segment_data(self, q: Actuation, load: Load, segment: Segment):
+        """Whatever `vector_field_rows` needs that is constant on `segment` (a pytree of
+        arrays, for one sample; the core maps it over a batch with the batch last)."""
+        raise NotImplementedError
+
+    def vector_field_rows(self, s, y: list, data) -> list:
+        """`vector_field` on the entries of the state: `y` is a list of `num_states`
+        arrays of one shape (`(batch,)` in a batch-last integration), `s` the arc length
+        of that shape and `data` from `segment_data`. Elementwise code only: each
+        stage then runs as a few fused kernels over the batch."""
+        raise NotImplementedError
+
     def jump(self, k: int, s, y: State, q: Actuation, load: Load) -> State:
         """The state just after interior breakpoint `k` (1 ≤ k < K) from the state just
         before it: point loads, tube ends and other transition conditions. Default:

@@ -383,6 +383,40 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         u = jnp.where(curved[:, None], u, 0.0)
         return _Section(present, curved, EI, EI_all / GJ, GJ, u[:, 0], u[:, 1], u[:, 2])
 
+    def segment_data(self, q, load, segment) -> "SegmentData":
+        """The constants of `segment` for `vector_field_rows` (one sample)."""
+        mid = segment.midpoint
+        planar = self._planar
+        sec = self._section(q, mid, mid)
+        if not planar:
+            sec = sec._replace(ux=None, uy=None, uz=None)
+        loaded = isinstance(self, LoadedConcentricTubeRobot)
+        return SegmentData(
+            sec,
+            1.0 / jnp.sum(sec.EI),
+            1.0 / sec.GJ[0],
+            None if planar else self.tube_transitions(q),
+            load.distributed_force if loaded else None,
+            load.distributed_moment if loaded else None,
+        )
+
+    def _u_star_rows(self, s, data):
+        """$u^*_i(s)$ of every tube as lists of rows $(u^*_x, u^*_y, u^*_z)$ (`None` for
+        the y and z lists when the precurvature is planar)."""
+        n = self.num_tubes
+        sec = data.section
+        if self._planar:
+            return [sec.ux[i] for i in range(n)], None, None
+        ux, uy, uz = [], [], []
+        for i in range(n):
+            sigma = jnp.maximum(s - data.transitions[i], 0.0)
+            u = _precurvature_rows(self.precurvatures[i], sigma)
+            curved = sec.curved[i]
+            ux.append(jnp.where(curved, u[0], 0.0))
+            uy.append(jnp.where(curved, u[1], 0.0))
+            uz.append(jnp.where(curved, u[2], 0.0))
+        return ux, uy, uz
+
     def _precurvature_derivative(self, q, s, sec):
         """$du^*_i/ds$ on the segment, shape (tubes, 3) (zero where straight)."""
         if self._planar:
@@ -501,23 +535,73 @@ def default_steps(precurvatures, curved_length) -> int:
     return int(min(48, max(8, math.ceil(10.5 * turning))))
 
 
-def _bending_sum(sec, c, s, mx=0.0, my=0.0):
-    """$m + \\sum_j E_jI_j R_{\\theta_j} u^*_{j,xy}$ and $\\sum_j E_jI_j$ (eq. 3.56)."""
-    if sec.uy is None:
-        ax = mx + _tsum(sec.EI * sec.ux * c)
-        ay = my + _tsum(sec.EI * sec.ux * s)
+def _bending_sum(EI, ux, uy, c, s, mx=0.0, my=0.0):
+    """$m + \\sum_j E_jI_j R_{\\theta_j} u^*_{j,xy}$ and $\\sum_j E_jI_j$ (eq. 3.56), the
+    sums written out over the tubes. Every argument is indexed by tube (an array with
+    the tube axis first, or a list of rows); `uy=None` for $u^*_y = 0$."""
+    n = len(c)
+    if uy is None:
+        ax = mx + _lsum(EI[i] * ux[i] * c[i] for i in range(n))
+        ay = my + _lsum(EI[i] * ux[i] * s[i] for i in range(n))
     else:
-        ax = mx + _tsum(sec.EI * (c * sec.ux - s * sec.uy))
-        ay = my + _tsum(sec.EI * (s * sec.ux + c * sec.uy))
-    return ax, ay, _tsum(sec.EI)
+        ax = mx + _lsum(EI[i] * (c[i] * ux[i] - s[i] * uy[i]) for i in range(n))
+        ay = my + _lsum(EI[i] * (s[i] * ux[i] + c[i] * uy[i]) for i in range(n))
+    return ax, ay, _lsum(EI[i] for i in range(n))
 
 
-def _torsion_rate(sec, uix, uiy):
-    """$\\frac{E_iI_i}{G_iJ_i}(u_{ix}u^*_{iy} - u_{iy}u^*_{ix})$, zero where a tube is
-    straight or absent (eqs. 3.20, 3.55)."""
-    if sec.uy is None:
-        return -sec.ratio * uiy * sec.ux
-    return sec.ratio * (uix * sec.uy - uiy * sec.ux)
+def _lsum(terms):
+    """A sum written out (see `_tsum`)."""
+    terms = iter(terms)
+    total = next(terms)
+    for t in terms:
+        total = total + t
+    return total
+
+
+def _torsion_rate(ratio, ux, uy, uix, uiy):
+    """$\\frac{E_iI_i}{G_iJ_i}(u_{ix}u^*_{iy} - u_{iy}u^*_{ix})$ for one tube (or, with
+    arrays, every tube), zero where a tube is straight or absent (eqs. 3.20, 3.55)."""
+    if uy is None:
+        return -ratio * uiy * ux
+    return ratio * (uix * uy - uiy * ux)
+
+
+def _times_hat_rows(R, ux, uy, uz):
+    """$R \\hat u$ from the nine entries of $R$ (row-major) as rows, the nine entries of
+    the product likewise (see `ctr_jax._lie.times_hat`); `uz=None` for $u_z = 0$."""
+    out = []
+    for i in range(3):
+        r1, r2, r3 = R[3 * i], R[3 * i + 1], R[3 * i + 2]
+        if uz is None:
+            out += [-uy * r3, ux * r3]
+        else:
+            out += [uz * r2 - uy * r3, ux * r3 - uz * r1]
+        out.append(uy * r1 - ux * r2)
+    return out
+
+
+def _precurvature_rows(p, sigma):
+    """$u^*(\\sigma)$ of one tube as three rows of the shape of `sigma`."""
+    if jnp.ndim(sigma) == 0:
+        u = p(sigma)
+        return u[0], u[1], u[2]
+    u = jax.vmap(p)(sigma.reshape(-1))
+    return tuple(u[:, j].reshape(sigma.shape) for j in range(3))
+
+
+class SegmentData(NamedTuple):
+    """What a concentric-tube vector field needs from one segment: the section
+    (`_Section`: which tubes are present and curved, stiffnesses, and for planar
+    precurvature $u^*_x$), the arc lengths where the curved parts begin (general
+    precurvature, evaluated at each $s$) and the distributed loads. Arrays keep the
+    tube (or xyz) axis first, any batch axes after it."""
+
+    section: _Section
+    bending_inverse: Array  # 1 / sum of E_i I_i over the tubes present
+    torsion_inverse: Array  # 1 / G_1 J_1
+    transitions: Array | None
+    distributed_force: Array | None
+    distributed_moment: Array | None
 
 
 class ConcentricTubeRobot(AbstractConcentricTubeRobot):
@@ -580,17 +664,21 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
              jnp.sin(psi0), tau0, exposed]
         )
 
+    @property
+    def has_rows_kernel(self) -> bool:
+        return True
+
     def vector_field(self, s, y, q, load, segment: Segment):
         n = self.num_tubes
         R = y[3:12].reshape(3, 3)
         c, sn = y[12 : 12 + n], y[12 + n : 12 + 2 * n]
         tau = y[12 + 2 * n : 12 + 3 * n]
         sec = self._section(q, s, segment.midpoint)
-        ax, ay, EI_sum = _bending_sum(sec, c, sn)
+        ax, ay, EI_sum = _bending_sum(sec.EI, sec.ux, sec.uy, c, sn)
         ubx, uby = ax / EI_sum, ay / EI_sum
         uix = c * ubx + sn * uby
         uiy = -sn * ubx + c * uby
-        dtau = _torsion_rate(sec, uix, uiy)
+        dtau = _torsion_rate(sec.ratio, sec.ux, sec.uy, uix, uiy)
         uz = 0.0 if sec.uz is None else sec.uz
         if self.torsion_model == "full":
             dpsi = tau + uz
@@ -603,6 +691,41 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
         return jnp.concatenate(
             [R[:, 2], dR, -sn * dpsi, c * dpsi, dtau, self._exposed_rates(sec)]
         )
+
+    def vector_field_rows(self, s, y, data: SegmentData):
+        """`vector_field` on the entries of the state (`y` a list of rows of one shape,
+        `(batch,)` in a batch-last integration; see
+        `ctr_jax._core.integrate.integrate_batch`), the sums over tubes written out.
+        The same equations in another layout (`tests/test_batch.py` pins the two
+        equal): per sample, the tube-vectorised form compiles in half the time."""
+        n = self.num_tubes
+        sec = data.section
+        R = y[3:12]
+        c, sn, tau = y[12 : 12 + n], y[12 + n : 12 + 2 * n], y[12 + 2 * n : 12 + 3 * n]
+        ux, uy, uz = self._u_star_rows(s, data)
+        ax, ay, _ = _bending_sum(sec.EI, ux, uy, c, sn)
+        ubx, uby = ax * data.bending_inverse, ay * data.bending_inverse
+        dc, ds, dtau = [], [], []
+        for i in range(n):
+            uix = c[i] * ubx + sn[i] * uby
+            uiy = -sn[i] * ubx + c[i] * uby
+            dtau.append(_torsion_rate(sec.ratio[i], ux[i], None if uy is None else uy[i],
+                                      uix, uiy))
+            uzi = 0.0 if uz is None else uz[i]
+            if self.torsion_model == "full":
+                dpsi = tau[i] + uzi
+            elif self.torsion_model == "transmissional":
+                dpsi = jnp.where(sec.curved[i], uzi, tau[i])
+            else:
+                dpsi = uzi + jnp.zeros_like(tau[i])
+            if i > 0:  # tube 1 is always present
+                dpsi = jnp.where(sec.present[i], dpsi, 0.0)
+            dc.append(-sn[i] * dpsi)
+            ds.append(c[i] * dpsi)
+        exposed = [jnp.where(sec.present[i], 1.0, 0.0) + jnp.zeros_like(ubx)
+                   for i in range(1, n)]
+        return [R[2], R[5], R[8], *_times_hat_rows(R, ubx, uby, None), *dc, *ds, *dtau,
+                *exposed]
 
     def residual(self, y_end, q, load):
         return self.torsional_stiffness * y_end[self._torsion_slice()]
@@ -705,12 +828,12 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
 
     def _m_to_u(self, mxy, c, sn, sec):
         """eq. 3.56: $u_{1,xy}$ from $m^b_{xy}$ ($c, s$: cosines and sines of θ)."""
-        ax, ay, EI_sum = _bending_sum(sec, c, sn, mxy[0], mxy[1])
+        ax, ay, EI_sum = _bending_sum(sec.EI, sec.ux, sec.uy, c, sn, mxy[0], mxy[1])
         return jnp.stack([ax, ay]) / EI_sum
 
     def _u_to_m(self, u1xy, c, sn, sec):
         """Inverse of eq. 3.56."""
-        ax, ay, EI_sum = _bending_sum(sec, c, sn)
+        ax, ay, EI_sum = _bending_sum(sec.EI, sec.ux, sec.uy, c, sn)
         return jnp.stack([EI_sum * u1xy[0] - ax, EI_sum * u1xy[1] - ay])
 
     def initial_state(self, unknowns, q, load):
@@ -737,6 +860,10 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
             ]
         )
 
+    @property
+    def has_rows_kernel(self) -> bool:
+        return self.formulation == "moment"
+
     def vector_field(self, s, y, q, load, segment: Segment):
         n = self.num_tubes
         R = y[3:12].reshape(3, 3)
@@ -746,7 +873,7 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         c, sn = self._cos_sin(y)
         sec = self._section(q, s, segment.midpoint)
         if self.formulation == "moment":
-            ax, ay, EI_sum = _bending_sum(sec, c, sn, xy[0], xy[1])
+            ax, ay, EI_sum = _bending_sum(sec.EI, sec.ux, sec.uy, c, sn, xy[0], xy[1])
             u1x, u1y = ax / EI_sum, ay / EI_sum
         else:
             u1x, u1y = xy[0], xy[1]
@@ -756,7 +883,7 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         uix = c * u1x + sn * u1y
         uiy = -sn * u1x + c * u1y
         n_b = transpose_times(R, nf)
-        dtau = _torsion_rate(sec, uix, uiy)
+        dtau = _torsion_rate(sec.ratio, sec.ux, sec.uy, uix, uiy)
         l_b = transpose_times(R, load.distributed_moment)
         # Scatters (`.at[0].add`) do not fuse on CPU: add a one-hot vector instead.
         dtau = dtau - _first(n) * (l_b[2] / sec.GJ[0])
@@ -776,6 +903,50 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
             [R[:, 2], dR, -load.distributed_force, dxy, dtau, -sn * dtheta, c * dtheta,
              self._exposed_rates(sec)]
         )
+
+    def vector_field_rows(self, s, y, data: SegmentData):
+        """The moment form of `vector_field` on the entries of the state (`y` a list of
+        rows of one shape, `(batch,)` in a batch-last integration; see
+        `ctr_jax._core.integrate.integrate_batch`), the sums over tubes and the 3×3
+        products written out. The same equations in another layout
+        (`tests/test_batch.py` pins the two equal)."""
+        if self.formulation != "moment":
+            raise NotImplementedError("vector_field_rows: the moment formulation only")
+        n = self.num_tubes
+        sec = data.section
+        R, nf, mx, my = y[3:12], y[12:15], y[15], y[16]
+        tau = y[17 : 17 + n]
+        c, sn = y[17 + n : 17 + 2 * n], y[17 + 2 * n : 17 + 3 * n]
+        ux, uy, uz = self._u_star_rows(s, data)
+        ax, ay, _ = _bending_sum(sec.EI, ux, uy, c, sn, mx, my)
+        u1x, u1y = ax * data.bending_inverse, ay * data.bending_inverse
+        uiz = [tau[i] if uz is None else tau[i] + uz[i] for i in range(n)]
+        u1z = uiz[0]
+        f, l = data.distributed_force, data.distributed_moment
+        # R^T n and R^T l, written out (R row-major).
+        n_b = [R[j] * nf[0] + R[3 + j] * nf[1] + R[6 + j] * nf[2] for j in range(3)]
+        l_b = [R[j] * l[0] + R[3 + j] * l[1] + R[6 + j] * l[2] for j in range(3)]
+        dtau, dc, ds = [], [], []
+        mbz = 0.0
+        for i in range(n):
+            uix = c[i] * u1x + sn[i] * u1y
+            uiy = -sn[i] * u1x + c[i] * u1y
+            rate = _torsion_rate(sec.ratio[i], ux[i], None if uy is None else uy[i], uix, uiy)
+            if i == 0:
+                rate = rate - l_b[2] * data.torsion_inverse
+            dtau.append(rate)
+            dtheta = uiz[i] - u1z if i == 0 else jnp.where(sec.present[i], uiz[i] - u1z, 0.0)
+            dc.append(-sn[i] * dtheta)
+            ds.append(c[i] * dtheta)
+            mbz = mbz + (sec.GJ[i] * tau[i] if i == 0
+                         else jnp.where(sec.present[i], sec.GJ[i] * tau[i], 0.0))
+        # (-û1 m^b - ê3 R1^T n - R1^T l)_xy
+        dmx = -(u1y * mbz - u1z * my) + n_b[1] - l_b[0]
+        dmy = -(u1z * mx - u1x * mbz) - n_b[0] - l_b[1]
+        exposed = [jnp.where(sec.present[i], 1.0, 0.0) + jnp.zeros_like(u1x)
+                   for i in range(1, n)]
+        return [R[2], R[5], R[8], *_times_hat_rows(R, u1x, u1y, u1z), -f[0], -f[1], -f[2],
+                dmx, dmy, *dtau, *dc, *ds, *exposed]
 
     def _curvature_rate(self, q, s, sec, c, sn, u1x, u1y, uix, uiy, uiz, dtheta, n_b, l_b):
         """eq. 3.54: $u_{1,xy}' = -K^{-1}\\big(\\sum_i R_{\\theta_i}(K_i(\\theta_i'
