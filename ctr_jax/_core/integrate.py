@@ -342,7 +342,7 @@ def integrate_batch(
 
         # The segment's length is folded into the step (dy/ds, steps of h/n in s).
         hdt = h * dt
-        half, sixth = 0.5 * hdt, hdt / 6.0
+        sixth = hdt / 6.0
 
         def vf(tau, r):
             return model.vector_field_rows(s0 + tau * h, list(r), data)
@@ -350,17 +350,23 @@ def integrate_batch(
         def axpy(a, r, k_):
             return tuple(x + a * d for x, d in zip(r, k_))
 
+        # The four stages run in a loop, so the vector field is traced once: half the
+        # compile time of the stages written out, and no slower (the stages'
+        # derivatives are materialised either way).
+        coef = jnp.asarray([0.0, 0.5, 0.5, 1.0], y0.dtype)
+        weight = jnp.asarray([1.0, 2.0, 2.0, 1.0], y0.dtype)
+
         def step(r, i):
             t0 = i * dt
-            k1 = vf(t0, r)
-            k2 = vf(t0 + 0.5 * dt, axpy(half, r, k1))
-            k3 = vf(t0 + 0.5 * dt, axpy(half, r, k2))
-            k4 = vf(t0 + dt, axpy(hdt, r, k3))
-            r1 = tuple(
-                x + sixth * (a + 2.0 * b + 2.0 * c + d)
-                for x, a, b, c, d in zip(r, k1, k2, k3, k4)
-            )
-            return r1, None
+
+            def stage(carry, j):
+                k_prev, acc = carry
+                k_ = vf(t0 + coef[j] * dt, axpy(coef[j] * hdt, r, k_prev))
+                return (tuple(k_), tuple(a + weight[j] * d for a, d in zip(acc, k_))), None
+
+            zeros = tuple(jnp.zeros_like(x) for x in r)
+            (_, acc), _ = jax.lax.scan(stage, (zeros, zeros), jnp.arange(4))
+            return tuple(x + sixth * a for x, a in zip(r, acc)), None
 
         rows, _ = jax.lax.scan(step, rows, jnp.arange(n, dtype=y0.dtype))
         if num_segments > 1:
