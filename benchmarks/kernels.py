@@ -91,6 +91,7 @@ def hand_free(model, steps):
     """The free-space model (eqs. 3.19–3.25, planar precurvature) written out."""
     import jax
     import jax.numpy as jnp
+
     from ctr_jax import Load
 
     n = model.num_tubes
@@ -144,6 +145,7 @@ def hand_loaded(model, steps):
     load, no point loads: no jumps) written out."""
     import jax
     import jax.numpy as jnp
+
     from ctr_jax import Load
 
     n = model.num_tubes

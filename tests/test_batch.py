@@ -211,7 +211,7 @@ def _variants():
     """Concentric-tube models that take the batch-last kernel, with loads that
     exercise every term: planar and general precurvature, every torsion model,
     distributed loads and a point load (a jump inside the integration)."""
-    from ctr_jax import PolynomialPrecurvature, Tube, TabulatedPrecurvature
+    from ctr_jax import PolynomialPrecurvature, TabulatedPrecurvature, Tube
 
     pre = PolynomialPrecurvature([[8.0, 20.0], [0.0, 15.0], [0.0, 0.0]])
     tab = TabulatedPrecurvature([0.0, 0.05, 0.1], [[10.0, 0.0, 0.0], [6.0, 4.0, 1.0],

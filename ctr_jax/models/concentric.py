@@ -81,13 +81,15 @@ class _Section(NamedTuple):
     uz: Array | None
 
 
-def _tsum(x):
-    """Sum over the (few, static) tubes written out: XLA on CPU does not fuse a
-    reduction with what follows it, and the vector fields are small enough that every
-    unfused kernel costs more than its arithmetic."""
-    total = x[0]
-    for i in range(1, x.shape[0]):
-        total = total + x[i]
+def _tsum(terms):
+    """A sum over the (few, static) tubes written out, of an array's entries along its
+    first axis or of any iterable: XLA on CPU does not fuse a reduction with what
+    follows it, and the vector fields are small enough that every unfused kernel costs
+    more than its arithmetic."""
+    terms = iter(terms)
+    total = next(terms)
+    for t in terms:
+        total = total + t
     return total
 
 
@@ -390,14 +392,13 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         sec = self._section(q, mid, mid)
         if not planar:
             sec = sec._replace(ux=None, uy=None, uz=None)
-        loaded = isinstance(self, LoadedConcentricTubeRobot)
         return SegmentData(
             sec,
             1.0 / jnp.sum(sec.EI),
             1.0 / sec.GJ[0],
             None if planar else self.tube_transitions(q),
-            load.distributed_force if loaded else None,
-            load.distributed_moment if loaded else None,
+            load.distributed_force,
+            load.distributed_moment,
         )
 
     def _u_star_rows(self, s, data):
@@ -541,21 +542,12 @@ def _bending_sum(EI, ux, uy, c, s, mx=0.0, my=0.0):
     the tube axis first, or a list of rows); `uy=None` for $u^*_y = 0$."""
     n = len(c)
     if uy is None:
-        ax = mx + _lsum(EI[i] * ux[i] * c[i] for i in range(n))
-        ay = my + _lsum(EI[i] * ux[i] * s[i] for i in range(n))
+        ax = mx + _tsum(EI[i] * ux[i] * c[i] for i in range(n))
+        ay = my + _tsum(EI[i] * ux[i] * s[i] for i in range(n))
     else:
-        ax = mx + _lsum(EI[i] * (c[i] * ux[i] - s[i] * uy[i]) for i in range(n))
-        ay = my + _lsum(EI[i] * (s[i] * ux[i] + c[i] * uy[i]) for i in range(n))
-    return ax, ay, _lsum(EI[i] for i in range(n))
-
-
-def _lsum(terms):
-    """A sum written out (see `_tsum`)."""
-    terms = iter(terms)
-    total = next(terms)
-    for t in terms:
-        total = total + t
-    return total
+        ax = mx + _tsum(EI[i] * (c[i] * ux[i] - s[i] * uy[i]) for i in range(n))
+        ay = my + _tsum(EI[i] * (s[i] * ux[i] + c[i] * uy[i]) for i in range(n))
+    return ax, ay, _tsum(EI[i] for i in range(n))
 
 
 def _torsion_rate(ratio, ux, uy, uix, uiy):
@@ -600,8 +592,8 @@ class SegmentData(NamedTuple):
     bending_inverse: Array  # 1 / sum of E_i I_i over the tubes present
     torsion_inverse: Array  # 1 / G_1 J_1
     transitions: Array | None
-    distributed_force: Array | None
-    distributed_moment: Array | None
+    distributed_force: Array  # (the free-space model ignores loads)
+    distributed_moment: Array
 
 
 class ConcentricTubeRobot(AbstractConcentricTubeRobot):
