@@ -20,6 +20,7 @@ ROBOT_TYPES: dict[str, str] = {
     "rod": "ctr_jax.io:rod_from_toml",
     "concentric_tube": "ctr_jax.models.concentric:from_toml",
     "tendon": "ctr_jax.models.tendon:from_toml",
+    "planar_tendon": "ctr_jax.models.planar:from_toml",
 }
 
 BASE_KEYS = {

@@ -1,0 +1,574 @@
+"""Force sensing from deflection (dissertation §5.4): uncertainty propagation and the
+extended Kalman filter, for any model.
+
+Pose sensitivities. The library's Jacobians are twists ($J^s$, $C^s$, see
+[`ctr_jax.jacobians`][]); a filter measures coordinates. With the tip at $p$ and a
+spatial twist column $[v; \\omega]$, the tip moves by $\\dot p = v + \\omega \\times p$
+and turns by $\\omega$. [`pose_sensitivities`][] turns $J^s$ and $C^s$ into the
+derivatives of the measured pose vector:
+
+- `"planar"`: $(x, y, \\theta)$, for planar robots such as
+  [`ctr_jax.models.planar.PlanarTendonRobot`][] (forces $(F_x, F_y)$);
+- `"position"`: the tip position $(p_x, p_y, p_z)$ (forces $(F_x, F_y, F_z)$), for
+  any robot, e.g. with an electromagnetic tracker at the tip.
+
+Uncertainty (eqs. 5.42–5.45): [`pose_covariance`][] gives
+$\\Sigma_p = J\\Sigma_\\tau J^T + C\\Sigma_F C^T$ at the tip and, with `along=True`,
+at every node of the backbone (position only).
+
+The filter (eqs. 5.46–5.52): [`ForceEKF`][], state $x = [p, \\tau, F]$, prediction
+$\\bar\\mu = [g(\\tau, F), \\tau, F]$ with $G = [[0, J, C], [0, I]]$, measurement of
+$p$ and $\\tau$ ($H = [I, 0]$) with covariance $Q$, input mean
+$\\mu_{in} = [z_t, \\mu_{t-1}(F)]$ and covariance $\\mathrm{diag}(Q, \\Sigma_F)$. The
+dissertation's $\\Sigma_F$ is the fixed prior 100 mN² I (`force_process_cov=None`);
+with `force_process_cov` $W$ the force block is carried instead,
+$\\Sigma_F \\leftarrow \\Sigma_{t-1}(F) + W$ (a random-walk force). Each step solves the
+model once, warm-started, and takes $J$, $C$ from the same compiled call
+([`ctr_jax.realtime_solver`][]); the update uses Cholesky solves and the Joseph form.
+Everything is SI inside: [`dissertation_measurement_cov`][] converts (5.50)'s mm², deg²
+and (mN m)² once.
+"""
+
+import math
+from typing import Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from ._core.problem import AbstractRobotModel
+from ._load import Load
+from .realtime import realtime_solver
+
+PoseKind = Literal["planar", "position"]
+POSE_KINDS = ("planar", "position")
+
+
+def _check_kind(kind):
+    if kind not in POSE_KINDS:
+        raise ValueError(f"measurement = {kind!r}: one of {', '.join(POSE_KINDS)}")
+
+
+def force_dimension(kind: PoseKind) -> int:
+    """Force components estimated for a pose kind: 2 for `"planar"`, 3 for
+    `"position"`."""
+    _check_kind(kind)
+    return 2 if kind == "planar" else 3
+
+
+def pose_vector(p, R, kind: PoseKind):
+    """The measured pose vector of a tip pose: $(x, y, \\theta)$ or $p$."""
+    if kind == "planar":
+        return jnp.stack([p[0], p[1], jnp.arctan2(R[1, 0], R[0, 0])])
+    return p
+
+
+def pose_sensitivities(p, spatial_jacobian, spatial_compliance, kind: PoseKind):
+    """$(J, C)$: derivatives of the pose vector with respect to the actuation and the
+    tip force, from the spatial Jacobian and compliance at a tip at `p`.
+
+    Column by column, $\\dot p = v + \\omega \\times p$; for `"planar"` the rows are
+    $(\\dot x, \\dot y, \\omega_z)$ and the force columns $(F_x, F_y)$."""
+    def pose_rows(X):
+        v, w = X[:3], X[3:]
+        dp = v + jnp.cross(w.T, p).T
+        if kind == "planar":
+            return jnp.stack([dp[0], dp[1], w[2]])
+        return dp
+
+    nf = force_dimension(kind)
+    return pose_rows(spatial_jacobian), pose_rows(spatial_compliance[:, :nf])
+
+
+def _as_cov(name, value, n):
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 0:
+        a = a * np.eye(n)
+    elif a.ndim == 1:
+        a = np.diag(a)
+    if a.shape != (n, n):
+        raise ValueError(f"{name}: expected a covariance of shape ({n}, {n}) (or a "
+                         f"scalar or {n} variances), got shape {np.shape(value)}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: every entry must be finite")
+    if not np.allclose(a, a.T, rtol=1e-10, atol=1e-300):
+        raise ValueError(f"{name}: must be symmetric")
+    return a
+
+
+def _check_spd(name, a):
+    try:
+        np.linalg.cholesky(a)
+    except np.linalg.LinAlgError:
+        raise ValueError(
+            f"{name}: not positive definite (eigenvalues {np.linalg.eigvalsh(a).tolist()})"
+        ) from None
+
+
+def _covariance(name, value, n, *, spd=True, allow_none=True):
+    if value is None:
+        if allow_none:
+            return np.zeros((n, n))
+        raise ValueError(f"{name}: required")
+    a = _as_cov(name, value, n)
+    if spd:
+        _check_spd(name, a)
+    elif np.min(np.linalg.eigvalsh(a), initial=0.0) < -1e-12 * max(1.0, np.abs(a).max()):
+        raise ValueError(f"{name}: not positive semi-definite")
+    return a
+
+
+class PoseCovariance(eqx.Module):
+    """The linearised pose distribution of a solved configuration (eqs. 5.43, 5.45).
+
+    **Fields:**
+
+    - `mean`: the pose vector $g(\\mu_\\tau, \\mu_F)$.
+    - `covariance`: $J\\Sigma_\\tau J^T + C\\Sigma_F C^T$.
+    - `jacobian`, `compliance`: $J$ and $C$ of the pose vector.
+    - `position_along`, `covariance_along`: node positions (nodes, 3) and their
+      position covariances (nodes, 3, 3) at fixed arc length; `None` unless
+      `along=True`.
+    - `kind`: the pose vector's kind.
+    """
+
+    mean: Float[Array, " m"]
+    covariance: Float[Array, "m m"]
+    jacobian: Float[Array, "m actuation"]
+    compliance: Float[Array, "m forces"]
+    position_along: Float[Array, "nodes 3"] | None
+    covariance_along: Float[Array, "nodes 3 3"] | None
+    kind: str = eqx.field(static=True)
+
+
+def pose_covariance(
+    model: AbstractRobotModel,
+    q,
+    load: Load | None = None,
+    *,
+    actuation_cov=None,
+    force_cov=None,
+    kind: PoseKind = "position",
+    along: bool = False,
+    **jacobian_options,
+) -> PoseCovariance:
+    """Tip (and, with `along=True`, backbone) uncertainty from actuator and tip-force
+    covariances, linearised at the solution for `q` and `load` (eqs. 5.42–5.45).
+
+    **Arguments:**
+
+    - `model`, `q`, `load`: the configuration (the load's tip force is the mean force).
+    - `actuation_cov`: $\\Sigma_\\tau$ (n_q × n_q, or variances, or one variance);
+      default zero.
+    - `force_cov`: $\\Sigma_F$ of the tip force (2 × 2 for `"planar"`, 3 × 3
+      otherwise); default zero.
+    - `kind`: `"position"` or `"planar"`.
+    - `along`: also the position covariance at every node of the backbone.
+    - `jacobian_options`: passed to [`ctr_jax.jacobians`][] (`integrator`, `newton`, …).
+
+    Raises `ValueError` for a covariance of the wrong shape, asymmetric or not positive
+    semi-definite, and `RuntimeError` when the configuration does not converge.
+    """
+    from .jacobians import jacobians
+
+    _check_kind(kind)
+    load = Load() if load is None else load
+    nq, nf = model.num_actuators, force_dimension(kind)
+    S_tau = _covariance("actuation_cov", actuation_cov, nq, spd=False)
+    S_F = _covariance("force_cov", force_cov, nf, spd=False)
+    jac = jacobians(model, q, load, along=along, **jacobian_options)
+    if not bool(jac.converged):
+        raise RuntimeError(
+            f"the configuration q = {np.asarray(q).tolist()} did not converge "
+            f"(residual {float(jac.residual_norm):.3g})"
+        )
+    J, C = pose_sensitivities(jac.tip_position, jac.spatial_jacobian,
+                              jac.spatial_compliance, kind)
+    cov = J @ S_tau @ J.T + C @ S_F @ C.T
+    mean = pose_vector(jac.tip_position, jac.tip_rotation, kind)
+    pos_along = cov_along = None
+    if along:
+        pos_along = jac.position
+
+        def node_cov(p, Js, Cs):
+            Jp, Cp = pose_sensitivities(p, Js, Cs, "position")
+            if nf == 2:
+                Cp = Cp[:, :2]
+            return Jp @ S_tau @ Jp.T + Cp @ S_F @ Cp.T
+
+        cov_along = jax.vmap(node_cov)(jac.position, jac.spatial_jacobian_along,
+                                       jac.spatial_compliance_along)
+    return PoseCovariance(mean, 0.5 * (cov + cov.T), J, C, pos_along, cov_along, kind)
+
+
+def ellipse(mean2, cov2, sigma: float = 1.0, num: int = 100):
+    """Points (num, 2) of the `sigma` ellipse of a 2-D Gaussian: the eigenvectors of
+    `cov2` are its axes, $\\sigma\\sqrt{\\lambda_i}$ their half-lengths."""
+    w, V = np.linalg.eigh(np.asarray(cov2, float))
+    t = np.linspace(0.0, 2.0 * np.pi, num)
+    circle = np.stack([np.cos(t), np.sin(t)])
+    return (np.asarray(mean2, float)[:, None]
+            + sigma * V @ (np.sqrt(np.maximum(w, 0.0))[:, None] * circle)).T
+
+
+def dissertation_measurement_cov(num_actuators: int = 2):
+    """$Q$ of eq. 5.50 in SI: 1 mm² for $x$ and $y$, 1 deg² for $\\theta$, 1 (mN m)²
+    per actuator torque (the OCR's "1 m²" for $y$ is 1 mm²)."""
+    return np.diag([1e-6, 1e-6, math.radians(1.0) ** 2] + [1e-6] * num_actuators)
+
+
+DISSERTATION_FORCE_PRIOR = 1e-4 * np.eye(2)
+"""$\\Sigma_F$ of eq. 5.52: 100 mN² on each force component, in N²."""
+
+
+class FilterState(eqx.Module):
+    """One step's estimate.
+
+    **Fields:**
+
+    - `mean`: $\\mu_t = [p, \\tau, F]$ (SI).
+    - `covariance`: $\\Sigma_t$: symmetric; its $[\\tau, F]$ block positive definite,
+      the whole semi-definite (the pose is $g(\\tau, F)$ to first order, rank
+      $n_q + n_F$).
+    - `unknowns`, `newton_jacobian`: the model's shooting unknowns and Jacobian, to
+      warm-start the next prediction.
+    - `converged`: whether this step's model solve converged (if not, the step kept
+      the previous estimate and skipped the measurement).
+    - `innovation`: $z_t - h(\\bar\\mu_t)$.
+    """
+
+    mean: Float[Array, " state"]
+    covariance: Float[Array, "state state"]
+    unknowns: Float[Array, " unknowns"]
+    newton_jacobian: Float[Array, "unknowns unknowns"]
+    converged: Bool[Array, ""]
+    innovation: Float[Array, " measurements"]
+
+
+class ForceEKF:
+    """The extended Kalman filter of §5.4.4 for `model` (any [`AbstractRobotModel`][]).
+
+    ```python
+    ekf = ForceEKF(robot, measurement="planar", measurement_cov=Q)
+    state = ekf.init(z0)                       # z = [pose, actuation] (SI)
+    state = ekf.step(state, z)                 # one measurement, compiled
+    states = ekf.run(state, zs)                # a sequence, shape (T, len(z))
+    ekf.force(state), ekf.force_covariance(state)
+    ```
+
+    **Arguments:**
+
+    - `model`: the robot; `load`: loads besides the tip force (default none).
+    - `measurement`: `"planar"` ($x, y, \\theta$; forces $F_x, F_y$) or `"position"`
+      (tip position; forces $F_x, F_y, F_z$).
+    - `measurement_cov`: $Q$ of $z = [p, \\tau]$ (SI; default
+      [`dissertation_measurement_cov`][] for `"planar"`; required otherwise).
+    - `force_prior_cov`: $\\Sigma_F$ of the input distribution (default 100 mN² per
+      component, eq. 5.52).
+    - `force_process_cov`: `None` for the dissertation's fixed prior, else $W$: the
+      force block is carried and grows by $W$ per step.
+    - `iterations`: 1 for the dissertation's EKF; more for the iterated EKF (the
+      prediction relinearised at the updated $[\\tau, F]$, one model solve each:
+      Gauss–Newton on the step's posterior). Large deflections per step (a compliant
+      robot, a precise tracker, a force far from the last estimate) need it.
+    - `max_iterations`: Newton iterations per prediction solve.
+    """
+
+    def __init__(self, model: AbstractRobotModel, load: Load | None = None, *,
+                 measurement: PoseKind = "planar", measurement_cov=None,
+                 force_prior_cov=None, force_process_cov=None, iterations: int = 1,
+                 max_iterations: int = 8):
+        _check_kind(measurement)
+        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+            raise ValueError(f"iterations must be a positive integer, got {iterations!r}")
+        self.iterations = iterations
+        self.model = model
+        self.load = Load() if load is None else load
+        self.kind = measurement
+        self.num_pose = 3
+        self.num_actuators = model.num_actuators
+        self.num_forces = force_dimension(measurement)
+        nz = self.num_pose + self.num_actuators
+        if measurement_cov is None:
+            if measurement != "planar":
+                raise ValueError("measurement_cov: required for measurement='position'")
+            measurement_cov = dissertation_measurement_cov(self.num_actuators)
+        self.measurement_cov = _covariance("measurement_cov", measurement_cov, nz,
+                                           allow_none=False)
+        if force_prior_cov is None:
+            force_prior_cov = 1e-4 * np.eye(self.num_forces)
+        self.force_prior_cov = _covariance("force_prior_cov", force_prior_cov,
+                                           self.num_forces, allow_none=False)
+        self.force_process_cov = (None if force_process_cov is None else _covariance(
+            "force_process_cov", force_process_cov, self.num_forces, spd=False))
+        self._solver = realtime_solver(model, self.load, max_iterations=max_iterations)
+        self._step = jax.jit(self._step_impl)
+        self._run = jax.jit(self._run_impl)
+
+    # --- state layout ---------------------------------------------------------------
+
+    @property
+    def num_measurements(self) -> int:
+        return self.num_pose + self.num_actuators
+
+    @property
+    def num_states(self) -> int:
+        return self.num_measurements + self.num_forces
+
+    def force(self, state: FilterState):
+        """The estimated tip force (N)."""
+        return state.mean[..., self.num_measurements:]
+
+    def force_covariance(self, state: FilterState):
+        """Its covariance (N²)."""
+        k = self.num_measurements
+        return state.covariance[..., k:, k:]
+
+    def pose(self, state: FilterState):
+        return state.mean[..., : self.num_pose]
+
+    def pose_covariance(self, state: FilterState):
+        return state.covariance[..., : self.num_pose, : self.num_pose]
+
+    def _wrench(self, F):
+        F3 = jnp.zeros(3, F.dtype).at[: self.num_forces].set(F)
+        return jnp.concatenate([F3, jnp.zeros(3, F.dtype)])
+
+    def _check_z(self, z, name="z"):
+        z = np.asarray(z, float)
+        if z.shape[-1:] != (self.num_measurements,):
+            raise ValueError(
+                f"{name}: each measurement has {self.num_measurements} entries "
+                f"([pose ({self.num_pose}), actuation ({self.num_actuators})]), got shape "
+                f"{z.shape}"
+            )
+        if not np.all(np.isfinite(z)):
+            raise ValueError(f"{name}: every entry must be finite")
+        return z
+
+    # --- the filter -----------------------------------------------------------------
+
+    def init(self, z0, force0=None, force_cov0=None) -> FilterState:
+        """The state before the first step: pose and actuation from the measurement
+        `z0`, the force `force0` (default zero) with covariance `force_cov0` (default
+        `force_prior_cov`). Solves the model cold once (and compiles)."""
+        z0 = self._check_z(z0, "z0")
+        nf = self.num_forces
+        F0 = np.zeros(nf) if force0 is None else np.asarray(force0, float)
+        if F0.shape != (nf,):
+            raise ValueError(f"force0: expected shape ({nf},), got {F0.shape}")
+        S_F = self.force_prior_cov if force_cov0 is None else _covariance(
+            "force_cov0", force_cov0, nf, allow_none=False)
+        q = jnp.asarray(z0[self.num_pose:])
+        wrench = self._wrench(jnp.asarray(F0))
+        res = self._solver(q, wrench, self.model.initial_guess(
+            q, self.load.with_tip_wrench(wrench)))
+        if not bool(res.converged):
+            raise RuntimeError(f"the model did not converge at the first measurement "
+                               f"(actuation {z0[self.num_pose:].tolist()})")
+        n = self.num_states
+        cov = np.zeros((n, n))
+        k = self.num_measurements
+        cov[:k, :k] = self.measurement_cov
+        cov[k:, k:] = S_F
+        return FilterState(
+            mean=jnp.asarray(np.concatenate([z0, F0])),
+            covariance=jnp.asarray(cov),
+            unknowns=res.unknowns,
+            newton_jacobian=res.newton_jacobian,
+            converged=jnp.asarray(True),
+            innovation=jnp.zeros(k),
+        )
+
+    def _step_impl(self, state: FilterState, z, Q):
+        k, npo, nf = self.num_measurements, self.num_pose, self.num_forces
+        dtype = state.mean.dtype
+        theta0 = jnp.concatenate([z[npo:], state.mean[k:]])  # the input mean of [τ, F]
+        if self.force_process_cov is None:
+            S_F = jnp.asarray(self.force_prior_cov, dtype)
+        else:
+            S_F = state.covariance[k:, k:] + jnp.asarray(self.force_process_cov, dtype)
+        # Input distribution (5.51, 5.52): the measurement and the previous force.
+        S_in = jnp.zeros((k + nf, k + nf), dtype).at[:k, :k].set(Q).at[k:, k:].set(S_F)
+        eye = jnp.eye(self.num_actuators + nf, dtype=dtype)
+
+        def update(theta, unknowns, B):
+            """The prediction (5.48) linearised at θ = [τ, F] and the update (Cholesky
+            solves, Joseph form); θ = the input mean is the dissertation's EKF."""
+            tau, F = theta[: self.num_actuators], theta[self.num_actuators:]
+            res = self._solver(tau, self._wrench(F), unknowns, B)
+            J, C = pose_sensitivities(res.tip_position, res.spatial_jacobian,
+                                      res.spatial_compliance, self.kind)
+            A = jnp.concatenate([J, C], axis=1)
+            pose = pose_vector(res.tip_position, res.tip_rotation, self.kind)
+            mu_bar = jnp.concatenate([pose + A @ (theta0 - theta), theta0])
+            G = jnp.zeros((k + nf, k + nf), dtype).at[:npo, npo:].set(A)
+            G = G.at[npo:, npo:].set(eye)
+            S_bar = G @ S_in @ G.T
+            S_bar = 0.5 * (S_bar + S_bar.T)
+            innovation = z - mu_bar[:k]  # H = [I, 0] (5.49)
+            if self.kind == "planar":  # the angle's innovation on the circle
+                a = innovation[2]
+                innovation = innovation.at[2].set(jnp.arctan2(jnp.sin(a), jnp.cos(a)))
+            cho = jax.scipy.linalg.cho_factor(S_bar[:k, :k] + Q, lower=True)
+            K = jax.scipy.linalg.cho_solve(cho, S_bar[:k, :]).T  # Σ̄ Hᵀ S⁻¹
+            mean = mu_bar + K @ innovation
+            IKH = jnp.eye(k + nf, dtype=dtype).at[:, :k].add(-K)
+            cov = IKH @ S_bar @ IKH.T + K @ Q @ K.T
+            ok = res.converged & jnp.all(jnp.isfinite(mean)) & jnp.all(jnp.isfinite(cov))
+            return mean, 0.5 * (cov + cov.T), res.unknowns, res.newton_jacobian, ok, \
+                innovation
+
+        def iterate(carry, _):
+            theta, unknowns, B, ok_all, _, _, _ = carry
+            mean, cov, u, Bn, ok, innov = update(theta, unknowns, B)
+            ok_all = ok_all & ok
+            return (jnp.where(ok, mean[npo:], theta), jnp.where(ok, u, unknowns),
+                    jnp.where(ok, Bn, B), ok_all, mean, cov, innov), None
+
+        init = (theta0, state.unknowns, state.newton_jacobian, jnp.asarray(True),
+                state.mean, state.covariance, jnp.zeros(k, dtype))
+        (_, unknowns, B, ok, mean, cov, innovation), _ = jax.lax.scan(
+            iterate, init, None, length=self.iterations)
+        keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+        return FilterState(
+            mean=keep(mean, state.mean),
+            covariance=keep(cov, state.covariance),
+            unknowns=keep(unknowns, state.unknowns),
+            newton_jacobian=keep(B, state.newton_jacobian),
+            converged=ok,
+            innovation=innovation,
+        )
+
+    def _q(self, Q):
+        if Q is None:
+            return jnp.asarray(self.measurement_cov)
+        return jnp.asarray(_covariance("Q", Q, self.num_measurements, allow_none=False))
+
+    def step(self, state: FilterState, z, Q=None) -> FilterState:
+        """One filter step with measurement `z` (and its covariance `Q`, default
+        `measurement_cov`; e.g. `measurement_cov / k` for the mean of k measurements).
+        Compiled once; inside `jax.jit`, call `ekf.step_compiled` instead."""
+        z = self._check_z(z)
+        return self._step(state, jnp.asarray(z), self._q(Q))
+
+    @property
+    def step_compiled(self):
+        """The jitted `(state, z, Q) -> state`, for use inside other compiled code (no
+        input checks)."""
+        return self._step
+
+    def run(self, state: FilterState, measurements, Q=None) -> FilterState:
+        """Filter a sequence of measurements (T, num_measurements) in one compiled
+        `lax.scan`; returns the T states stacked (every field with a leading T axis)."""
+        zs = self._check_z(measurements, "measurements")
+        if zs.ndim != 2:
+            raise ValueError(f"measurements: expected shape (T, {self.num_measurements}), "
+                             f"got {zs.shape}")
+        return self._run(state, jnp.asarray(zs), self._q(Q))
+
+    def _run_impl(self, state, zs, Q):
+        def body(st, z):
+            new = self._step_impl(st, z, Q)
+            return new, new
+
+        return jax.lax.scan(body, state, zs)[1]
+
+
+def true_poses(model: AbstractRobotModel, actuations, forces, load: Load | None = None,
+               kind: PoseKind = "planar"):
+    """Ground truth for a simulation: the pose vector of `model` at every row of
+    `actuations` (T, n_q) under the tip force of the same row of `forces` (T, 2 or 3),
+    solved by [`ctr_jax.solve_batch`][]. Raises `RuntimeError` if one does not
+    converge."""
+    from ._core.batch import solve_batch
+
+    _check_kind(kind)
+    q = np.asarray(actuations, float)
+    F = np.asarray(forces, float)
+    nf = force_dimension(kind)
+    if q.ndim != 2 or F.shape != (q.shape[0], nf):
+        raise ValueError(f"actuations (T, n_q) and forces (T, {nf}) expected, got "
+                         f"{q.shape} and {F.shape}")
+    base = Load() if load is None else load
+    F3 = np.zeros((q.shape[0], 3))
+    F3[:, :nf] = F
+    loads = jax.vmap(lambda f: base.with_tip_wrench(
+        jnp.concatenate([f, jnp.asarray(base.tip_moment)])))(jnp.asarray(F3))
+    sol = solve_batch(model, q, loads)
+    if not np.all(sol.converged):
+        bad = np.flatnonzero(~sol.converged)
+        raise RuntimeError(f"ground truth: rows {bad.tolist()} did not converge")
+    return np.asarray(jax.vmap(lambda p, R: pose_vector(p, R, kind))(
+        jnp.asarray(sol.tip_position), jnp.asarray(sol.tip_rotation)))
+
+
+def noisy_measurements(poses, actuations, measurement_cov, *, averaged: int = 1,
+                       seed: int = 0):
+    """Measurements $z_t = [p_t, \\tau_t] + \\delta_t$ with $\\delta_t$ the mean of
+    `averaged` independent draws from $N(0, Q)$ (so $N(0, Q/\\text{averaged})$),
+    seeded. Returns (T, n_z)."""
+    if isinstance(averaged, bool) or not isinstance(averaged, int) or averaged < 1:
+        raise ValueError(f"averaged must be a positive integer, got {averaged!r}")
+    truth = np.concatenate([np.asarray(poses, float), np.asarray(actuations, float)], 1)
+    Q = _covariance("measurement_cov", measurement_cov, truth.shape[1], allow_none=False)
+    rng = np.random.default_rng(seed)
+    noise = rng.multivariate_normal(np.zeros(truth.shape[1]), Q / averaged,
+                                    size=truth.shape[0])
+    return truth + noise
+
+
+def force_jump_scenario(steps: int = 40):
+    """Simulation (a) of §5.4.5: the tip force jumps from zero to (30, 30) mN after the
+    first step while the actuators keep moving (τ circles around (120, −60) mN m with
+    a 20 mN m radius over the run). Returns (actuations (T, 2) N m, forces (T, 2) N)."""
+    t = np.arange(steps) / steps
+    tau = np.stack([0.120 + 0.020 * np.sin(2 * np.pi * t),
+                    -0.060 + 0.020 * (np.cos(2 * np.pi * t) - 1.0)], 1)
+    F = np.where(np.arange(steps)[:, None] >= 1, 0.030, 0.0) * np.ones((steps, 2))
+    return tau, F
+
+
+def force_ramp_scenario(repeats: int = 1):
+    """Simulation (b) of §5.4.5: fixed actuators (120, −60) mN m; the force rises from
+    zero to (100, 100) mN in steps of (20, 20) mN (each held for `repeats` filter
+    steps), in the robot's stiff direction."""
+    F = np.repeat(np.arange(6) * 0.020, repeats)[:, None] * np.ones((1, 2))
+    tau = np.tile([0.120, -0.060], (F.shape[0], 1))
+    return tau, F
+
+
+def mahalanobis_squared(err, cov):
+    """$e^T \\Sigma^{-1} e$ (Cholesky), batched over leading axes."""
+    err = jnp.asarray(err)
+    L = jnp.linalg.cholesky(jnp.asarray(cov))
+    w = jax.scipy.linalg.solve_triangular(L, err[..., None], lower=True)[..., 0]
+    return jnp.sum(w * w, axis=-1)
+
+
+def coverage_probability(dim: int, sigmas: float = 3.0) -> float:
+    """Probability that a `dim`-dimensional Gaussian lies inside its `sigmas` ellipsoid
+    (1 − e^{−9/2} ≈ 0.9889 for 3σ in 2-D)."""
+    return float(jax.scipy.special.gammainc(dim / 2.0, sigmas**2 / 2.0))
+
+
+__all__ = [
+    "DISSERTATION_FORCE_PRIOR",
+    "FilterState",
+    "ForceEKF",
+    "PoseCovariance",
+    "coverage_probability",
+    "dissertation_measurement_cov",
+    "ellipse",
+    "force_dimension",
+    "force_jump_scenario",
+    "force_ramp_scenario",
+    "noisy_measurements",
+    "true_poses",
+    "mahalanobis_squared",
+    "pose_covariance",
+    "pose_sensitivities",
+    "pose_vector",
+]

@@ -1,0 +1,214 @@
+"""Force sensing (§5.4): the planar robot, pose sensitivities, uncertainty and the EKF."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctr_jax
+from ctr_jax import Load, sensing
+from ctr_jax.models.planar import PlanarTendonRobot, dissertation_robot
+
+ROBOT = dissertation_robot()
+EI = float(ROBOT.bending_stiffness)
+L = 0.242
+
+
+def _pose(q, F=(0.0, 0.0)):
+    sol = ctr_jax.solve(ROBOT, jnp.asarray(q), Load(tip_force=(F[0], F[1], 0.0)))
+    assert bool(sol.converged)
+    return np.asarray(sensing.pose_vector(sol.tip_position, sol.tip_rotation, "planar"))
+
+
+def test_prototype_parameters():
+    # §5.4.3: L = 242 mm, d = 0.8 mm, E = 210 GPa: EI ≈ 0.0042 N m².
+    assert EI == pytest.approx(210e9 * np.pi * 0.8e-3**4 / 64)
+    assert EI == pytest.approx(0.0042, rel=0.01)
+
+
+def test_unloaded_shape_is_two_circular_arcs():
+    """Without a force the curvature is piecewise constant (eq. 5.39): u = (τ1 + τ2)/EI
+    on [0, L/2], τ2/EI on [L/2, L]."""
+    t1, t2 = 0.12, -0.06
+    u1, u2 = (t1 + t2) / EI, t2 / EI
+    th1 = u1 * L / 2
+    x1, y1 = np.sin(th1) / u1, (1 - np.cos(th1)) / u1
+    th2 = th1 + u2 * L / 2
+    x2 = x1 + (np.sin(th2) - np.sin(th1)) / u2
+    y2 = y1 - (np.cos(th2) - np.cos(th1)) / u2
+    np.testing.assert_allclose(_pose([t1, t2]), [x2, y2, th2], atol=1e-10)
+
+
+def test_sensitivities_match_small_deflection_beam_theory():
+    """At the straight configuration J and C are the linear cantilever's: a moment τ at
+    s0 gives y = τ s0 (L - s0/2)/EI, θ = τ s0/EI; a tip force F_y gives y = F L³/3EI,
+    θ = F L²/2EI; nothing moves along x."""
+    jac = ctr_jax.jacobians(ROBOT, jnp.zeros(2), Load())
+    J, C = sensing.pose_sensitivities(jac.tip_position, jac.spatial_jacobian,
+                                      jac.spatial_compliance, "planar")
+    s0 = L / 2
+    J_beam = np.array([[0.0, 0.0],
+                       [s0 * (L - s0 / 2) / EI, L**2 / (2 * EI)],
+                       [s0 / EI, L / EI]])
+    C_beam = np.array([[0.0, 0.0], [0.0, L**3 / (3 * EI)], [0.0, L**2 / (2 * EI)]])
+    np.testing.assert_allclose(J, J_beam, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(C, C_beam, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("method", ["propagation", "autodiff"])
+def test_pose_jacobians_match_finite_differences(method):
+    q, F = np.array([0.12, -0.06]), np.array([0.02, -0.01])
+    jac = ctr_jax.jacobians(ROBOT, jnp.asarray(q), Load(tip_force=(*F, 0.0)), method=method)
+    J, C = sensing.pose_sensitivities(jac.tip_position, jac.spatial_jacobian,
+                                      jac.spatial_compliance, "planar")
+    h = 1e-6
+    J_fd = np.stack([(_pose(q + h * e, F) - _pose(q - h * e, F)) / (2 * h)
+                     for e in np.eye(2)], 1)
+    C_fd = np.stack([(_pose(q, F + h * e) - _pose(q, F - h * e)) / (2 * h)
+                     for e in np.eye(2)], 1)
+    np.testing.assert_allclose(J, J_fd, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(C, C_fd, rtol=1e-6, atol=1e-6)
+
+
+def test_pose_covariance_is_J_sigma_J_transpose_and_along_ends_at_the_tip():
+    q = np.array([0.12, -0.06])
+    S_tau = np.array([[1.0, 0.3], [0.3, 2.0]]) * 1e-6
+    S_F = 1e-4 * np.eye(2)
+    pc = sensing.pose_covariance(ROBOT, q, actuation_cov=S_tau, force_cov=S_F,
+                                 kind="planar", along=True)
+    J, C = np.asarray(pc.jacobian), np.asarray(pc.compliance)
+    np.testing.assert_allclose(pc.covariance, J @ S_tau @ J.T + C @ S_F @ C.T, rtol=1e-12)
+    # The last node is the tip: its position covariance is the tip's (x, y) block.
+    np.testing.assert_allclose(pc.covariance_along[-1][:2, :2], pc.covariance[:2, :2],
+                               rtol=1e-8, atol=1e-16)
+    # The base does not move.
+    np.testing.assert_allclose(pc.covariance_along[0], 0.0, atol=1e-20)
+    # Figure 5.8's point: the tip ellipse is long and thin (ill-conditioned J).
+    w = np.linalg.eigvalsh(sensing.pose_covariance(
+        ROBOT, q, actuation_cov=1e-6, kind="planar").covariance[:2, :2])
+    assert w[1] / w[0] > 100
+
+
+def test_ellipse_has_the_covariance_axes():
+    cov = np.array([[4.0, 1.0], [1.0, 2.0]])
+    e = sensing.ellipse([1.0, -1.0], cov, sigma=3.0, num=400) - [1.0, -1.0]
+    d2 = np.einsum("ni,ij,nj->n", e, np.linalg.inv(cov), e)
+    np.testing.assert_allclose(d2, 9.0, rtol=1e-12)
+
+
+_FILTERS = {}
+
+
+def _ekf(carried=False):
+    """One filter per kind for the whole module (each compiles its solver once)."""
+    if carried not in _FILTERS:
+        kw = {"force_process_cov": 1e-6} if carried else {}
+        _FILTERS[carried] = sensing.ForceEKF(ROBOT, **kw)
+    return _FILTERS[carried]
+
+
+def test_noise_free_filter_recovers_the_force():
+    """Exact measurements and a tiny Q: the first step is the linearised estimate (a
+    second-order error), the next ones converge to the true force."""
+    q, F = np.array([0.12, -0.06]), np.array([0.01, 0.01])
+    z = np.concatenate([_pose(q, F), q])
+    ekf, Q = _ekf(), 1e-16 * np.eye(5)
+    st = ekf.step(ekf.init(z), z, Q)
+    assert np.linalg.norm(np.asarray(ekf.force(st)) - F) < 0.05 * np.linalg.norm(F)
+    for _ in range(4):
+        st = ekf.step(st, z, Q)
+    np.testing.assert_allclose(ekf.force(st), F, atol=1e-9)
+    assert bool(st.converged)
+
+
+def test_covariances_stay_symmetric_and_definite_over_1000_steps():
+    q, F = np.array([0.12, -0.06]), np.array([0.03, 0.03])
+    Q = sensing.dissertation_measurement_cov()
+    z = sensing.noisy_measurements(np.tile(_pose(q, F), (1000, 1)), np.tile(q, (1000, 1)),
+                                   Q, seed=3)
+    for carried in (False, True):
+        ekf = _ekf(carried)
+        states = ekf.run(ekf.init(z[0]), z)
+        P = np.asarray(states.covariance)
+        assert np.all(np.asarray(states.converged))
+        np.testing.assert_array_equal(P, np.swapaxes(P, 1, 2))
+        # [τ, F] is Gaussian with a positive definite covariance; the pose is
+        # p = g(τ, F), so the full matrix is only semi-definite (rank 4 of 7).
+        assert np.all(np.linalg.eigvalsh(P[:, 3:, 3:]) > 0)
+        w = np.linalg.eigvalsh(P)
+        assert np.all(w > -1e-12 * w[:, -1:])
+
+
+def test_three_sigma_coverage_of_the_dissertation_filter():
+    """Over seeded runs of simulation (a) with 10 averaged measurements, the true force
+    lies inside the 3σ ellipse about as often as a 2-D Gaussian's (98.9 %) — within
+    the filter's known overconfidence (it uses the actuator measurement twice, in the
+    input distribution and in the update): measured 93 %."""
+    tau, F = sensing.force_jump_scenario(20)
+    poses = sensing.true_poses(ROBOT, tau, F)
+    ekf = _ekf()
+    Q = sensing.dissertation_measurement_cov()
+    inside = []
+    for seed in range(12):
+        z = sensing.noisy_measurements(poses, tau, Q, averaged=10, seed=seed)
+        states = ekf.run(ekf.init(z[0]), z[1:], Q / 10)
+        d2 = sensing.mahalanobis_squared(np.asarray(ekf.force(states)) - F[1:],
+                                         ekf.force_covariance(states))
+        inside.append(np.mean(np.asarray(d2) <= 9.0))
+    assert sensing.coverage_probability(2) == pytest.approx(1 - np.exp(-4.5))
+    assert 0.85 < np.mean(inside) <= 1.0
+
+
+def test_position_filter_on_a_precurved_rod_estimates_a_3d_force():
+    """Beyond the plane: a precurved rod, tip position measured to 10 µm, a constant 3-D
+    tip force."""
+    rod = ctr_jax.load_robot("precurved_rod")
+    assert rod.num_actuators == 0
+    F = np.array([0.004, -0.002, 0.003])
+    Qm = 1e-10 * np.eye(3)
+    p = sensing.true_poses(rod, np.zeros((1, 0)), F[None], kind="position")
+    z = sensing.noisy_measurements(np.repeat(p, 30, 0), np.zeros((30, 0)), Qm, seed=0)
+    ekf = sensing.ForceEKF(rod, measurement="position", measurement_cov=Qm,
+                           force_prior_cov=0.01**2, force_process_cov=0.0, iterations=3)
+    states = ekf.run(ekf.init(z[0]), z[1:])
+    est, cov = np.asarray(ekf.force(states))[-1], np.asarray(ekf.force_covariance(states))[-1]
+    sigma = np.sqrt(np.diag(cov))
+    assert np.all(np.abs(est - F) < 4 * sigma + 1e-9)
+    assert np.all(sigma < 0.01)
+
+
+def test_bad_inputs_get_clear_errors():
+    with pytest.raises(ValueError, match="positive definite"):
+        sensing.ForceEKF(ROBOT, measurement_cov=np.diag([1.0, 1.0, 1.0, 1.0, -1.0]))
+    with pytest.raises(ValueError, match="symmetric"):
+        sensing.ForceEKF(ROBOT, force_prior_cov=[[1.0, 0.5], [0.0, 1.0]])
+    with pytest.raises(ValueError, match=r"shape \(5, 5\)"):
+        sensing.ForceEKF(ROBOT, measurement_cov=np.eye(4))
+    with pytest.raises(ValueError, match="iterations"):
+        sensing.ForceEKF(ROBOT, iterations=0)
+    ekf = _ekf()
+    st = ekf.init(np.concatenate([_pose([0.1, 0.0]), [0.1, 0.0]]))
+    with pytest.raises(ValueError, match="5 entries"):
+        ekf.step(st, np.zeros(4))
+    with pytest.raises(ValueError, match="finite"):
+        ekf.step(st, np.full(5, np.nan))
+    with pytest.raises(ValueError, match="measurement"):
+        sensing.ForceEKF(ROBOT, measurement="orientation")
+    with pytest.raises(ValueError, match="measurement_cov: required"):
+        sensing.ForceEKF(ROBOT, measurement="position")
+    with pytest.raises(ValueError, match="last torque acts at the tip"):
+        PlanarTendonRobot(0.2, 1e-3, torque_arc_lengths=(0.1, 0.15))
+    with pytest.raises(ValueError, match="point loads"):
+        ctr_jax.solve(ROBOT, jnp.zeros(2), Load(point_arc_lengths=[0.1],
+                                                 point_forces=[[0.0, 0.1, 0.0]]))
+
+
+def test_step_is_jittable_inside_user_code():
+    ekf = _ekf()
+    q = np.array([0.12, -0.06])
+    z = jnp.asarray(np.concatenate([_pose(q), q]))
+    st = ekf.init(z)
+    Q = jnp.asarray(sensing.dissertation_measurement_cov())
+    twice = jax.jit(lambda s, z: ekf.step_compiled(ekf.step_compiled(s, z, Q), z, Q))
+    out = twice(st, z)
+    np.testing.assert_allclose(ekf.force(out), 0.0, atol=1e-12)
