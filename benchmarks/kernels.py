@@ -5,23 +5,32 @@
 
 For the Table 5.1 robot under the free-space and the loaded model (no distributed
 load: a tip load enters only through the boundary conditions), one fixed-step RK4
-integration of a batch of random admissible configurations, µs per element:
+integration of a batch of random admissible configurations, and for the rod model
+(`ctr_jax.models.rod.Rod`, the demo rod of `ctr_jax._workspace_demo`: 0.3 m of 1 mm
+nitinol, Kirchhoff, straight, under its own weight as a distributed force) of a batch
+of random proximal wrenches (the rod's unknowns; forces ~N(0, 0.05 N), about 1.5×
+its force scale EI/ℓ², moments ~N(0, 0.02 N·m), about 2× EI/ℓ), µs per element:
 
 - `vmap`: `jax.vmap` of the single-sample integration (`ctr_jax._core.integrate.
   integrate`, what `vmap(solve)` runs);
 - `rows`: `integrate_batch`, the library's batch-last kernel (the model's
   `vector_field_rows` on a state held as one array of shape (batch,) per entry; what
-  `solve_batch` runs);
+  `solve_batch` runs; for the rod, `Rod.vector_field_rows` in its general form, the
+  precurvature and the distributed moment added though zero here);
 - `hand`: the same equations written for this benchmark as directly as they can be:
   a `lax.scan` RK4 over a tuple of (batch,) rows, cos/sin of the tube angles as
   states, sums over tubes written out, per-segment constants (stiffness ratios, the
   segment length) folded in before the loop, tubes that are always present not
-  masked. The floor the library's kernels are measured against.
+  masked; for the rod, eq. 2.15 as the demo rod has it (v = e3, u* = 0): p' = h R e3,
+  R' = R û with u = (h/K_BT) Rᵀ m, n' = −h f, m' = −p' × n (derivatives in the
+  segment's unit parameter), 3×3 products written out.
+  The floor the library's kernels are measured against.
 
 Every variant is timed `--repeats` times, interleaved, in one process (this machine's
 speed drifts by ±30 % over minutes: only ratios within one run count), after a
-warm-up call; the median is reported with the ratio to `hand`. The three agree to
-rounding (checked). Pin with `taskset -c 1` for single-core figures.
+warm-up call; the median is reported with the ratio to `hand`. The variants agree to
+rounding (checked; the largest difference from `vmap` is printed). Pin with
+`taskset -c 1` for single-core figures.
 """
 
 import argparse
@@ -209,6 +218,80 @@ def hand_loaded(model, steps):
     return jax.jit(run)
 
 
+def hand_rod(rod, load, steps):
+    """The Cosserat rod (eq. 2.15) as the demo rod has it written out: Kirchhoff
+    (v = e3), straight (u* = 0), a distributed force (its weight, taken from the
+    batched load), no distributed moment and no point loads: no jumps."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    if (rod.shear_extension or np.any(np.asarray(rod.section_curvatures))
+            or np.any(np.asarray(load.distributed_moment)) or load.num_point_loads):
+        raise ValueError("hand_rod is written for a straight Kirchhoff rod under a "
+                         "distributed force alone")
+    inv_bt = [1.0 / float(k) for k in rod.bending_torsion_stiffness]
+    p0 = [float(x) for x in rod.base_position]
+    R0 = [float(x) for x in np.asarray(rod.base_rotation).reshape(9)]
+
+    def run(u0, q, load):
+        sb = jax.vmap(rod.breakpoints)(q, load)  # (N, K+1)
+        h = (sb[:, 1:] - sb[:, :-1]).T  # (K, N)
+        f = load.distributed_force + rod.weight_per_length  # (N, 3)
+        c = [h * k for k in inv_bt]  # h / K_BT,j
+        dn = [-h * f[None, :, j] for j in range(3)]  # h n'
+        one = jnp.ones(q.shape[0], u0.dtype)
+        rows = tuple([one * x for x in p0 + R0] + [u0[:, i] for i in range(6)])
+
+        def segment(rows, xs):
+            h, c0, c1, c2, dn0, dn1, dn2 = xs
+
+            def vf(y):
+                R, n, m = y[3:12], y[12:15], y[15:18]
+                ux = c0 * (R[0] * m[0] + R[3] * m[1] + R[6] * m[2])
+                uy = c1 * (R[1] * m[0] + R[4] * m[1] + R[7] * m[2])
+                uz = c2 * (R[2] * m[0] + R[5] * m[1] + R[8] * m[2])
+                dp = [h * R[2], h * R[5], h * R[8]]
+                dR = []
+                for i in range(3):
+                    r1, r2, r3 = R[3 * i], R[3 * i + 1], R[3 * i + 2]
+                    dR += [uz * r2 - uy * r3, ux * r3 - uz * r1, uy * r1 - ux * r2]
+                dm = [n[1] * dp[2] - n[2] * dp[1], n[2] * dp[0] - n[0] * dp[2],
+                      n[0] * dp[1] - n[1] * dp[0]]
+                return tuple(dp + dR + [dn0, dn1, dn2] + dm)
+
+            return _rk4(vf, rows, steps), None
+
+        rows, _ = jax.lax.scan(segment, rows, (h, *c, *dn))
+        return jnp.stack(rows, axis=1)
+
+    return jax.jit(run)
+
+
+def _measure(name, fns, args, repeats):
+    """Check `fns` agree with `fns["vmap"]` on `args`, time them interleaved and
+    print and return the medians (µs per element) with the ratios to `hand`."""
+    import numpy as np
+
+    N = args[0].shape[0]
+    ref = np.asarray(fns["vmap"](*args))
+    worst = 0.0
+    for key, fn in fns.items():
+        diff = float(np.max(np.abs(np.asarray(fn(*args)) - ref)))
+        if not diff < 1e-9:
+            raise AssertionError(f"{name} {key}: differs from vmap by {diff}")
+        worst = max(worst, diff)
+    times = {k: [] for k in fns}
+    for _ in range(repeats):
+        for key, fn in fns.items():
+            times[key].append(_time(fn, args))
+    us = {k: float(np.median(v)) / N * 1e6 for k, v in times.items()}
+    print(f"{name:7s} " + "  ".join(
+        f"{k} {us[k]:7.1f} us ({us[k] / us['hand']:.2f}x)" for k in us)
+        + f"  [max |diff| vs vmap {worst:.1e}]", flush=True)
+    return {"us_per_element": us, "ratio_to_hand": {k: us[k] / us["hand"] for k in us}}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--batch", type=int, default=128)
@@ -223,7 +306,13 @@ def main(argv=None):
 
     import ctr_jax
     from ctr_jax import Load, workspace
-    from ctr_jax._core.integrate import FixedStep, integrate, integrate_batch
+    from ctr_jax._core.integrate import (
+        FixedStep,
+        _uses_rows_kernel,
+        integrate,
+        integrate_batch,
+    )
+    from ctr_jax._workspace_demo import demo_robot
 
     base = ctr_jax.load_robot("table5_1")
     N = args.batch
@@ -240,22 +329,23 @@ def main(argv=None):
             "rows": jax.jit(lambda u, qq, ll: integrate_batch(model, integ, u, qq, ll)),
             "hand": (lambda f: (lambda u, qq, ll: f(u, qq)))(hand(model, args.steps)),
         }
-        ref = np.asarray(fns["vmap"](u0, q, L))
-        for key, fn in fns.items():
-            diff = float(np.max(np.abs(np.asarray(fn(u0, q, L)) - ref)))
-            if not diff < 1e-9:
-                raise AssertionError(f"{name} {key}: differs from vmap by {diff}")
-        times = {k: [] for k in fns}
-        for _ in range(args.repeats):
-            for key, fn in fns.items():
-                times[key].append(_time(fn, (u0, q, L)))
-        us = {k: float(np.median(v)) / N * 1e6 for k, v in times.items()}
-        results["models"][name] = {
-            "us_per_element": us,
-            "ratio_to_hand": {k: us[k] / us["hand"] for k in us},
-        }
-        print(f"{name:7s} " + "  ".join(
-            f"{k} {us[k]:7.1f} us ({us[k] / us['hand']:.2f}x)" for k in us), flush=True)
+        results["models"][name] = _measure(name, fns, (u0, q, L), args.repeats)
+
+    # The rod: no actuation, the unknowns (proximal force and moment) drawn at random.
+    demo, load, _, _ = demo_robot()
+    rod = demo.rod
+    assert _uses_rows_kernel(rod, integ)  # integrate_batch runs its rows
+    rng = np.random.default_rng(0)
+    u0 = jnp.asarray(np.concatenate(
+        [rng.normal(0.0, 0.05, (N, 3)), rng.normal(0.0, 0.02, (N, 3))], axis=1))
+    q = jnp.zeros((N, rod.num_actuators))
+    L = jax.tree.map(lambda a: jnp.broadcast_to(a, (N, *jnp.shape(a))), load)
+    fns = {
+        "vmap": jax.jit(jax.vmap(lambda u, qq, ll: integrate(rod, integ, u, qq, ll)[0])),
+        "rows": jax.jit(lambda u, qq, ll: integrate_batch(rod, integ, u, qq, ll)),
+        "hand": hand_rod(rod, load, args.steps),
+    }
+    results["models"]["rod"] = _measure("rod", fns, (u0, q, L), args.repeats)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(results, indent=2) + "\n")
     print(f"wrote {args.json}")

@@ -9,6 +9,7 @@ from . import calibration as calibration
 from . import control as control
 from . import equilibria as equilibria
 from . import io as io
+from . import sensing as sensing
 from . import workspace as workspace
 from ._cache import enable_compilation_cache as enable_compilation_cache
 from ._core.batch import BatchSolution as BatchSolution

@@ -225,3 +225,19 @@ def euler_xyz(angles: Vec3) -> Mat3:
     return (
         exp_so3(angles[0] * e[0]) @ exp_so3(angles[1] * e[1]) @ exp_so3(angles[2] * e[2])
     )
+
+
+def times_hat_rows(R, ux, uy, uz):
+    """$R \\hat u$ from the nine entries of $R$ (row-major) as rows, the nine entries of
+    the product likewise (see [`times_hat`][]); `uz=None` for $u_z = 0$."""
+    out = []
+    for i in range(3):
+        r1, r2, r3 = R[3 * i], R[3 * i + 1], R[3 * i + 2]
+        if uz is None:
+            out += [-uy * r3, ux * r3]
+        else:
+            out += [uz * r2 - uy * r3, ux * r3 - uz * r1]
+        out.append(uy * r1 - ux * r2)
+    return out
+
+

@@ -1,6 +1,8 @@
 """The built-in robot of the workspace demo: a rod actuated by the bending moment at its
 tip (the Table 5.1 concentric-tube robot is run by passing its robot file)."""
 
+from typing import ClassVar
+
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -22,6 +24,10 @@ class TipMomentRod(AbstractRobotModel):
 
     rod: Rod
     max_moment: Float[Array, ""]
+
+    # As the rod's: its segments in one scan, and its batch-last kernel (the actuation
+    # enters only the distal conditions), so `solve_batch` runs the rod's rows.
+    scan_segments: ClassVar[bool] = Rod.scan_segments
 
     @property
     def num_states(self):
@@ -46,6 +52,16 @@ class TipMomentRod(AbstractRobotModel):
 
     def vector_field(self, s, y, q, load, segment):
         return self.rod.vector_field(s, y, q, load, segment)
+
+    @property
+    def has_rows_kernel(self):
+        return self.rod.has_rows_kernel
+
+    def segment_data(self, q, load, segment):
+        return self.rod.segment_data(q, load, segment)
+
+    def vector_field_rows(self, s, y, data):
+        return self.rod.vector_field_rows(s, y, data)
 
     def jump(self, k, s, y, q, load):
         return self.rod.jump(k, s, y, q, load)

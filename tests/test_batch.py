@@ -208,10 +208,15 @@ def test_realtime_warm_chain_and_failure():
 
 
 def _variants():
-    """Concentric-tube models that take the batch-last kernel, with loads that
-    exercise every term: planar and general precurvature, every torsion model,
-    distributed loads and a point load (a jump inside the integration)."""
+    """Models that take the batch-last kernel, with loads that exercise every term.
+    Concentric tubes: planar and general precurvature, every torsion model,
+    distributed loads and a point load (a jump inside the integration). Rods: the
+    demo robot under its weight; a Cosserat rod (shear and extension) with sections of
+    precurvature, its own weight, a turned base and distributed loads; a Kirchhoff rod
+    with point loads (one on a section boundary: two jumps, one of them there)."""
     from ctr_jax import PolynomialPrecurvature, TabulatedPrecurvature, Tube
+    from ctr_jax._lie import euler_xyz
+    from ctr_jax._workspace_demo import demo_robot
 
     pre = PolynomialPrecurvature([[8.0, 20.0], [0.0, 15.0], [0.0, 0.0]])
     tab = TabulatedPrecurvature([0.0, 0.05, 0.1], [[10.0, 0.0, 0.0], [6.0, 4.0, 1.0],
@@ -228,13 +233,36 @@ def _variants():
                  point_arc_lengths=[0.12], point_forces=[[0.05, 0.1, -0.05]],
                  point_moments=[[0.0, 0.002, 0.001]])
     free = ROBOT.free_space()
+    demo, weight, _, _ = demo_robot()
+    # Stubby and soft, so that shear and extension are not negligible.
+    cosserat = ctr_jax.Rod.from_material(
+        0.05, 0.01, 5e6, poisson_ratio=0.45, model="cosserat",
+        weight_per_length=(0.0, 0.02, -0.05),
+        sections=[(0.02, (20.0, 0.0, 0.0)), (0.02, (5.0, -10.0, 8.0))],
+        base_position=(0.01, -0.02, 0.0),
+        base_rotation=euler_xyz(jnp.array([0.3, -0.2, 0.5])))
+    kirchhoff = ctr_jax.Rod.from_material(
+        0.3, 1.0e-3, 60e9, shear_modulus=23.1e9,
+        sections=[(0.1, (0.0, 3.0, 0.0)), (0.1, (2.0, 0.0, 1.0))])
+    rod_points = Load(distributed_force=(0.01, 0.0, -0.05), distributed_moment=(0.0, 0.002, 0.0),
+                      point_arc_lengths=[0.1, 0.23],
+                      point_forces=[[0.02, -0.01, 0.0], [0.0, 0.03, 0.01]],
+                      point_moments=[[0.0, 0.0, 0.001], [0.002, 0.0, 0.0]])
     return [
         ("free transmissional", free.with_torsion_model("transmissional"), Load()),
         ("free no torsion", free.with_torsion_model("none"), Load()),
         ("free general precurvature", general.free_space(), Load()),
         ("loaded general precurvature", general, heavy),
         ("loaded tabulated, point load", two, point),
+        ("demo rod, its weight", demo, weight),
+        ("cosserat rod, precurved, distributed loads", cosserat,
+         Load(distributed_force=(0.1, -0.2, 0.05), distributed_moment=(0.003, -0.002, 0.004))),
+        ("kirchhoff rod, precurved, point loads", kirchhoff, rod_points),
     ]
+
+
+def _is_rod(model):
+    return isinstance(getattr(model, "rod", model), ctr_jax.Rod)
 
 
 @pytest.mark.parametrize("name, model, load", _variants(), ids=[v[0] for v in _variants()])
@@ -248,13 +276,18 @@ def test_batch_last_kernel_equals_the_vector_field(name, model, load):
     n = 6
     q = jnp.asarray(workspace.draw_actuations(model, n, scheme="random", seed=3))
     rng = np.random.default_rng(1)
-    u = jnp.asarray(rng.normal(scale=0.5, size=(n, model.num_unknowns)))
+    u = rng.normal(scale=0.5, size=(n, model.num_unknowns))
+    if _is_rod(model):
+        # The proximal wrench on the rod's own scale (EI/ℓ², EI/ℓ): a bend of order
+        # a radian, not of tens.
+        u = u * np.asarray(model.residual_scale(q[0], load))
+    u = jnp.asarray(u)
     loads = jax.tree.map(lambda a: jnp.broadcast_to(jnp.asarray(a), (n, *jnp.shape(a))), load)
     rows = integrate_batch(model, INTEGRATOR, u, q, loads)
     one = jax.vmap(lambda ui, qi, li: integrate(model, INTEGRATOR, ui, qi, li)[0])(u, q, loads)
     scale = 1.0 + jnp.abs(one)
     assert float(jnp.max(jnp.abs(rows - one) / scale)) < 1e-12, name
-    if name != "loaded general precurvature":
+    if name != "loaded general precurvature" and not _is_rod(model):
         return
     # ... and so do their tangents (the Newton Jacobian of a batched pass).
     t = jnp.asarray(rng.normal(size=u.shape))
@@ -264,10 +297,46 @@ def test_batch_last_kernel_equals_the_vector_field(name, model, load):
     assert float(jnp.max(jnp.abs(d_rows - d_one) / (1.0 + jnp.abs(d_one)))) < 1e-10, name
 
 
+def test_demo_rod_batch_equals_separate_solves():
+    """`solve_batch` on the workspace demo's robot (a rod under its weight, run through
+    its batch-last kernel) finds the roots `jax.vmap(ctr_jax.solve)` finds: every one a
+    root of the single-sample problem to rounding, at the tip `solve` reaches from the
+    default guess (to the solver's tolerance)."""
+    from ctr_jax._core.integrate import _uses_rows_kernel
+    from ctr_jax._workspace_demo import demo_robot
+
+    model, load, _, _ = demo_robot()
+    assert _uses_rows_kernel(model, INTEGRATOR)
+    q = np.asarray(workspace.draw_actuations(model, 24, scheme="random", seed=2))
+    sol = ctr_jax.solve_batch(model, q, load, **OPTS)
+    assert sol.converged.all()
+    loads = _batched(load, 24)
+
+    @jax.jit
+    def solve_each(q, load, guess):
+        return jax.vmap(lambda qi, li, ui: ctr_jax.solve(
+            model, qi, li, guess=ui, integrator=INTEGRATOR, dense=False))(q, load, guess)
+
+    again = solve_each(jnp.asarray(q), loads, jnp.asarray(sol.unknowns))
+    assert bool(np.all(again.converged)) and int(np.max(again.iterations)) == 0
+    np.testing.assert_allclose(again.tip_position, sol.tip_position, rtol=0, atol=1e-15,
+                               err_msg="tip at the batch's root")
+    assert np.all(sol.residual_norm <= 1e-10)
+    guess = jax.vmap(model.initial_guess)(jnp.asarray(q), loads)
+    cold = solve_each(jnp.asarray(q), loads, guess)
+    assert bool(np.all(cold.converged))
+    # Two Newton runs to one root agree to the solver's tolerance (scaled residual
+    # 1e-10, a tip error of order 1e-10 ℓ), not to rounding.
+    np.testing.assert_allclose(cold.tip_position, sol.tip_position, rtol=0,
+                               atol=10 * 1e-10 * float(model.rod.length),
+                               err_msg="vmap(solve) from the default guess")
+
+
 def test_models_without_rows_kernel_are_vmapped():
     from ctr_jax._core.integrate import _uses_rows_kernel
 
     assert not ROBOT.with_formulation("curvature").has_rows_kernel
     assert not _uses_rows_kernel(ROBOT, ctr_jax.Adaptive())
-    rod = ctr_jax.load_robot("tendon_prototype")
-    assert not rod.has_rows_kernel
+    tendon = ctr_jax.load_robot("tendon_prototype")
+    assert not tendon.has_rows_kernel
+    assert not _uses_rows_kernel(tendon, INTEGRATOR)

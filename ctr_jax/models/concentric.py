@@ -43,7 +43,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .._core.problem import AbstractRobotModel, Segment
-from .._lie import times_hat, transpose_times
+from .._lie import times_hat, times_hat_rows, transpose_times
 from .._load import Load
 from .concentric_tubes import (
     AbstractPrecurvature,
@@ -558,20 +558,6 @@ def _torsion_rate(ratio, ux, uy, uix, uiy):
     return ratio * (uix * uy - uiy * ux)
 
 
-def _times_hat_rows(R, ux, uy, uz):
-    """$R \\hat u$ from the nine entries of $R$ (row-major) as rows, the nine entries of
-    the product likewise (see `ctr_jax._lie.times_hat`); `uz=None` for $u_z = 0$."""
-    out = []
-    for i in range(3):
-        r1, r2, r3 = R[3 * i], R[3 * i + 1], R[3 * i + 2]
-        if uz is None:
-            out += [-uy * r3, ux * r3]
-        else:
-            out += [uz * r2 - uy * r3, ux * r3 - uz * r1]
-        out.append(uy * r1 - ux * r2)
-    return out
-
-
 def _precurvature_rows(p, sigma):
     """$u^*(\\sigma)$ of one tube as three rows of the shape of `sigma`."""
     if jnp.ndim(sigma) == 0:
@@ -716,7 +702,7 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
             ds.append(c[i] * dpsi)
         exposed = [jnp.where(sec.present[i], 1.0, 0.0) + jnp.zeros_like(ubx)
                    for i in range(1, n)]
-        return [R[2], R[5], R[8], *_times_hat_rows(R, ubx, uby, None), *dc, *ds, *dtau,
+        return [R[2], R[5], R[8], *times_hat_rows(R, ubx, uby, None), *dc, *ds, *dtau,
                 *exposed]
 
     def residual(self, y_end, q, load):
@@ -937,7 +923,7 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         dmy = -(u1z * mx - u1x * mbz) - n_b[0] - l_b[1]
         exposed = [jnp.where(sec.present[i], 1.0, 0.0) + jnp.zeros_like(u1x)
                    for i in range(1, n)]
-        return [R[2], R[5], R[8], *_times_hat_rows(R, u1x, u1y, u1z), -f[0], -f[1], -f[2],
+        return [R[2], R[5], R[8], *times_hat_rows(R, u1x, u1y, u1z), -f[0], -f[1], -f[2],
                 dmx, dmy, *dtau, *dc, *ds, *exposed]
 
     def _curvature_rate(self, q, s, sec, c, sn, u1x, u1y, uix, uiy, uiz, dtheta, n_b, l_b):

@@ -10,7 +10,7 @@ v^*$; the Kirchhoff rod (eq. 2.16) has $v = v^* = e_3$. The base is clamped at t
 base pose; the distal conditions are $n(\\ell) = F_\\ell$, $m(\\ell) = L_\\ell$.
 """
 
-from typing import ClassVar, Literal
+from typing import ClassVar, Literal, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -18,7 +18,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .._core.problem import AbstractRobotModel, Segment
-from .._lie import cross, times, times_hat, transpose_times
+from .._lie import cross, times, times_hat, times_hat_rows, transpose_times
 from .._load import Load
 from ._sections import circular_section, shear_modulus_of
 
@@ -180,6 +180,64 @@ class Rod(AbstractRobotModel):
         dm = -cross(dp, n) - load.distributed_moment
         return jnp.concatenate([dp, dR, dn, dm])
 
+    # --- the batch-last kernel -------------------------------------------------------------
+
+    @property
+    def has_rows_kernel(self) -> bool:
+        # Every option of the rod has its rows; a subclass that changes the vector field
+        # is integrated vmapped unless it says otherwise.
+        return type(self).vector_field is Rod.vector_field
+
+    def segment_data(self, q, load, segment) -> "RodSegmentData":
+        """The constants of `segment` for `vector_field_rows` (one sample): every option
+        of the rod (shear and extension, precurvature, distributed and own-weight
+        loads) enters through them; point loads are jumps."""
+        del q
+        f = load.distributed_force + self.weight_per_length
+        return RodSegmentData(
+            bending_inverse=1.0 / self.bending_torsion_stiffness,
+            precurvature=self._precurvature(segment.midpoint),
+            shear_inverse=(1.0 / self.shear_extension_stiffness
+                           if self.shear_extension else None),
+            force_rate=-f,
+            moment_rate=-load.distributed_moment,
+        )
+
+    def vector_field_rows(self, s, y, data: "RodSegmentData"):
+        """`vector_field` on the entries of the state (`y` a list of 18 rows of one
+        shape, `(batch,)` in a batch-last integration; see
+        `ctr_jax._core.integrate.integrate_batch`), the 3×3 products written out (`R`
+        row-major). The same equations in another layout (`tests/test_batch.py` pins
+        the two equal)."""
+        del s
+        R, n, m = y[3:12], y[12:15], y[15:18]
+        kb, us = data.bending_inverse, data.precurvature
+        # u = K_BT^{-1} R^T m + u*
+        ux, uy, uz = (
+            (R[j] * m[0] + R[3 + j] * m[1] + R[6 + j] * m[2]) * kb[j] + us[j]
+            for j in range(3)
+        )
+        if self.shear_extension:
+            # v = K_SE^{-1} R^T n + e3, p' = R v
+            ks = data.shear_inverse
+            vx, vy, vz = (
+                (R[j] * n[0] + R[3 + j] * n[1] + R[6 + j] * n[2]) * ks[j]
+                for j in range(3)
+            )
+            vz = vz + 1.0
+            dp = [R[3 * i] * vx + R[3 * i + 1] * vy + R[3 * i + 2] * vz for i in range(3)]
+        else:
+            dp = [R[2], R[5], R[8]]
+        # m' = -p' × n - l
+        ml = data.moment_rate
+        dm = [
+            (dp[2] * n[1] - dp[1] * n[2]) + ml[0],
+            (dp[0] * n[2] - dp[2] * n[0]) + ml[1],
+            (dp[1] * n[0] - dp[0] * n[1]) + ml[2],
+        ]
+        fr = data.force_rate
+        return [*dp, *times_hat_rows(R, ux, uy, uz), fr[0], fr[1], fr[2], *dm]
+
     def jump(self, k, s, y, q, load):
         # Identify which interior candidate this breakpoint is, so a point load that
         # coincides with a section boundary is applied exactly once.
@@ -218,6 +276,17 @@ class Rod(AbstractRobotModel):
     def internal_wrench(self, states):
         """Internal force $n$ and moment $m$ (global frame) at the solution's nodes."""
         return states[..., 12:15], states[..., 15:18]
+
+
+class RodSegmentData(NamedTuple):
+    """What the rod's `vector_field_rows` needs from one segment, each of shape (3,)
+    for one sample (xyz first, any batch axes after it)."""
+
+    bending_inverse: Array  # 1 / diag K_BT
+    precurvature: Array  # u* of the segment's section
+    shear_inverse: Array | None  # 1 / diag K_SE (None for the Kirchhoff rod)
+    force_rate: Array  # n' = -(f + the rod's weight per length)
+    moment_rate: Array  # -l (the part of m' that is not -p' × n)
 
 
 def _sections_array(length, sections):
