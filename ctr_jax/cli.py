@@ -74,9 +74,11 @@ def build_parser() -> argparse.ArgumentParser:
     jac.add_argument("--along", action="store_true", help="also the matrices along s")
     jac.add_argument("--json", action="store_true", help="print one JSON object")
 
+    from ._sense_cli import add_sense_parser
     from ._workspace_cli import add_workspace_parser
 
     add_workspace_parser(sub)
+    add_sense_parser(sub)
 
     demo = sub.add_parser(
         "demo", help="workspace of the built-in Table 5.1 robot, with its plot",
@@ -250,6 +252,10 @@ def main(argv=None) -> int:
             from ._workspace_cli import cmd_workspace
 
             return cmd_workspace(args)
+        if args.command == "sense":
+            from ._sense_cli import cmd_sense
+
+            return cmd_sense(args)
         raise AssertionError(args.command)  # pragma: no cover
     except (CliError, RobotFileError) as e:
         print(f"ctr-jax: error: {e}", file=sys.stderr)

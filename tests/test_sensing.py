@@ -212,3 +212,43 @@ def test_step_is_jittable_inside_user_code():
     twice = jax.jit(lambda s, z: ekf.step_compiled(ekf.step_compiled(s, z, Q), z, Q))
     out = twice(st, z)
     np.testing.assert_allclose(ekf.force(out), 0.0, atol=1e-12)
+
+
+def test_sense_command_line(tmp_path, capsys):
+    """`ctr-jax sense`: the CSV in, the estimates out (the same as the API's), clear
+    errors with exit status 2."""
+    import csv
+
+    from ctr_jax.cli import main
+
+    tau, F = sensing.force_jump_scenario(8)
+    Q = sensing.dissertation_measurement_cov()
+    z = sensing.noisy_measurements(sensing.true_poses(ROBOT, tau, F), tau, Q, seed=5)
+    path = tmp_path / "m.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["time", "x", "y", "theta", "q1", "q2"])
+        w.writerows([[i, *row] for i, row in enumerate(z)])
+    out = tmp_path / "est.csv"
+    assert main(["sense", "planar_prototype", "--measurements", str(path),
+                 "--out", str(out)]) == 0
+    with open(out) as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 7
+    ekf = _ekf()
+    states = ekf.run(ekf.init(z[0]), z[1:])
+    got = np.array([[float(r["F_x"]), float(r["F_y"])] for r in rows])
+    np.testing.assert_allclose(got, ekf.force(states), rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose([float(r["sigma_F_y"]) for r in rows],
+                               np.sqrt(np.asarray(ekf.force_covariance(states))[:, 1, 1]),
+                               rtol=1e-5)
+    capsys.readouterr()
+    bad = tmp_path / "bad.csv"
+    bad.write_text("x,y,theta,q1\n0,0,0,0\n0,0,0,0\n")
+    assert main(["sense", "planar_prototype", "--measurements", str(bad)]) == 2
+    assert "missing column(s) q2" in capsys.readouterr().err
+    bad.write_text("x,y,theta,q1,q2\n0,0,0,0,oops\n0,0,0,0,0\n")
+    assert main(["sense", "planar_prototype", "--measurements", str(bad)]) == 2
+    assert "line 2" in capsys.readouterr().err
+    assert main(["sense", "planar_prototype", "--measurements", str(path),
+                 "--position-sigma", "0"]) == 2
