@@ -90,8 +90,9 @@ def find_equilibria(
 
     Solves from every guess at once (a vmapped [`solve`][] with `guess=`, local Newton
     without continuation so each run stays near its guess), drops the runs that did
-    not converge, and merges roots whose unknowns agree to `tol` (relative to the
-    largest unknown).
+    not converge, and merges roots whose unknowns agree to `tol`, each unknown relative
+    to the largest value among the roots and at least the model's residual scale (so
+    that roots at zero merge too).
 
     **Arguments:**
 
@@ -110,10 +111,14 @@ def find_equilibria(
     sols = _solve_batch(model, q, load, jnp.asarray(guesses), integrator, newton)
     ok = np.asarray(sols.converged)
     u = np.asarray(sols.unknowns)
-    size = max(float(np.max(np.abs(u[ok]))) if ok.any() else 1.0, 1e-12)
+    # Per unknown, a scale that cannot vanish: the largest value among the roots, but
+    # at least the model's residual scale (the boundary conditions the unknowns are
+    # shot for have that size), so roots at or near zero still merge.
+    floor = np.abs(np.asarray(model.residual_scale(q, load), dtype=float))
+    size = np.maximum(np.max(np.abs(u[ok]), axis=0) if ok.any() else floor, floor)
     keep: list[int] = []
     for j in np.nonzero(ok)[0]:
-        if all(np.max(np.abs(u[j] - u[i])) > tol * size for i in keep):
+        if all(np.any(np.abs(u[j] - u[i]) > tol * size) for i in keep):
             keep.append(int(j))
     keep.sort(key=lambda j: tuple(u[j]))
     idx = jnp.asarray(keep, dtype=int)

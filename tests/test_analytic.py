@@ -92,6 +92,17 @@ def test_three_equilibria_at_180_degrees():
     )
 
 
+def test_equilibria_at_the_zero_solution_are_merged():
+    """At θ0 = 0 the only root is the untwisted one, θ ≡ 0 (zero unknowns); merging
+    relative to the largest unknown collapsed there and reported every guess as its own
+    equilibrium."""
+    eq = find_equilibria(ROBOT, _q(0.0), num_guesses=48, integrator=FINE)
+    assert eq.count == 1, f"found {eq.count} equilibria"
+    np.testing.assert_allclose(eq.solutions.unknowns, 0.0, atol=1e-9)
+    sol = jax.tree.map(lambda x: x[0], eq.solutions)
+    np.testing.assert_allclose(_theta(sol)[1], 0.0, atol=1e-9)
+
+
 def test_rotation_paths_reach_both_branches_and_snap():
     def theta_L_of(path, k):
         sol = jax.tree.map(lambda x: x[k], path.solutions)
