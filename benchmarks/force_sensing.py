@@ -14,7 +14,8 @@
 - `force_sensing.json`: over `--runs` seeded runs of each case, the final and mean
   force errors and the 3σ coverage (how often the true force lies inside the
   estimate's 3σ ellipse; 98.9 % for a consistent filter), for the dissertation's fixed
-  force prior and for a carried prior with process noise; the 3-D estimate on the
+  force prior, for a carried prior with process noise, and for the fixed prior with
+  the actuation measurement used once (`actuation_in_update=False`); the 3-D estimate on the
   Table 5.1 robot and the tendon prototype (singular values of the position
   compliance and the force resolution a 0.1 mm tracker gives in each direction).
 """
@@ -156,6 +157,8 @@ def consistency(runs):
     filters = {
         "fixed prior (5.52)": sensing.ForceEKF(robot),
         "carried prior, W = 1 mN^2": sensing.ForceEKF(robot, force_process_cov=1e-6),
+        "fixed prior, actuation used once": sensing.ForceEKF(robot,
+                                                             actuation_in_update=False),
     }
     nominal = sensing.coverage_probability(2)
     table = {}

@@ -273,17 +273,23 @@ class ForceEKF:
       prediction relinearised at the updated $[\\tau, F]$, one model solve each:
       Gauss–Newton on the step's posterior). Large deflections per step (a compliant
       robot, a precise tracker, a force far from the last estimate) need it.
+    - `actuation_in_update`: `True` (the dissertation's $H = [I_5, 0]$): the actuation
+      measurement is the input mean of $\\tau$ and is used again in the update, which
+      counts its noise twice and makes the filter overconfident (3σ coverage 76–94 %
+      in `benchmarks/force_sensing.py`); `False`: the update uses the pose rows only
+      ($H = [I_3, 0, 0]$), each measurement once.
     - `max_iterations`: Newton iterations per prediction solve.
     """
 
     def __init__(self, model: AbstractRobotModel, load: Load | None = None, *,
                  measurement: PoseKind = "planar", measurement_cov=None,
                  force_prior_cov=None, force_process_cov=None, iterations: int = 1,
-                 max_iterations: int = 8):
+                 actuation_in_update: bool = True, max_iterations: int = 8):
         _check_kind(measurement)
         if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
             raise ValueError(f"iterations must be a positive integer, got {iterations!r}")
         self.iterations = iterations
+        self.actuation_in_update = bool(actuation_in_update)
         self.model = model
         self.load = Load() if load is None else load
         self.kind = measurement
@@ -412,11 +418,15 @@ class ForceEKF:
             if self.kind == "planar":  # the angle's innovation on the circle
                 a = innovation[2]
                 innovation = innovation.at[2].set(jnp.arctan2(jnp.sin(a), jnp.cos(a)))
-            cho = jax.scipy.linalg.cho_factor(S_bar[:k, :k] + Q, lower=True)
-            K = jax.scipy.linalg.cho_solve(cho, S_bar[:k, :]).T  # Σ̄ Hᵀ S⁻¹
-            mean = mu_bar + K @ innovation
-            IKH = jnp.eye(k + nf, dtype=dtype).at[:, :k].add(-K)
-            cov = IKH @ S_bar @ IKH.T + K @ Q @ K.T
+            # Rows of z used in the update: the pose and the actuation (5.49), or the
+            # pose alone when the actuation measurement is used once (input only).
+            m = k if self.actuation_in_update else npo
+            Qm = Q[:m, :m]
+            cho = jax.scipy.linalg.cho_factor(S_bar[:m, :m] + Qm, lower=True)
+            K = jax.scipy.linalg.cho_solve(cho, S_bar[:m, :]).T  # Σ̄ Hᵀ S⁻¹
+            mean = mu_bar + K @ innovation[:m]
+            IKH = jnp.eye(k + nf, dtype=dtype).at[:, :m].add(-K)
+            cov = IKH @ S_bar @ IKH.T + K @ Qm @ K.T
             ok = res.converged & jnp.all(jnp.isfinite(mean)) & jnp.all(jnp.isfinite(cov))
             return mean, 0.5 * (cov + cov.T), res.unknowns, res.newton_jacobian, ok, \
                 innovation

@@ -159,6 +159,18 @@ def test_three_sigma_coverage_of_the_dissertation_filter():
     assert 0.85 < np.mean(inside) <= 1.0
 
 
+def test_using_the_actuation_measurement_once_is_less_confident():
+    """The dissertation's update uses the actuation measurement a second time; without
+    that the force covariance can only be larger (less information)."""
+    q, F = np.array([0.12, -0.06]), np.array([0.03, 0.03])
+    z = np.concatenate([_pose(q, F), q])
+    twice = _ekf()
+    once = sensing.ForceEKF(ROBOT, actuation_in_update=False)
+    P2 = np.asarray(twice.force_covariance(twice.step(twice.init(z), z)))
+    P1 = np.asarray(once.force_covariance(once.step(once.init(z), z)))
+    assert np.min(np.linalg.eigvalsh(P1 - P2)) > 0
+
+
 def test_position_filter_on_a_precurved_rod_estimates_a_3d_force():
     """Beyond the plane: a precurved rod, tip position measured to 10 µm, a constant 3-D
     tip force."""
