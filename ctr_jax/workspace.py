@@ -860,7 +860,8 @@ def run_demo(out_dir="ctr-jax-demo", *, robot_file=None, samples: int | None = N
     """A workspace run that writes `out_dir/workspace.png`: by default of a built-in
     robot (a nitinol rod actuated by its tip moment, under its own weight; 4000 Sobol
     samples, about half a minute on a laptop CPU, compilation included), or of the
-    robot in `robot_file` (e.g. `robots/table5_1.toml`; 2000 samples by default).
+    robot in `robot_file` (e.g. `robots/table5_1.toml`; 2000 samples by default;
+    a concentric-tube robot under the free-space model, exact without load).
 
     **Arguments:**
 
@@ -880,6 +881,12 @@ def run_demo(out_dir="ctr-jax-demo", *, robot_file=None, samples: int | None = N
         from .io import load_robot
 
         model, load, default_samples = load_robot(robot_file), Load(), 2000
+        free_space = getattr(model, "free_space", None)
+        if callable(free_space):
+            # No load: the free-space torsion model (eqs. 3.19-3.25) is the loaded
+            # model's exact zero-load case, with fewer states (faster to compile and
+            # to run).
+            model = free_space()
         title = f"{Path(robot_file).stem} ({type(model).__name__})"
     out = Path(out_dir)
     result = sample(model, samples or default_samples, scheme="sobol", load=load,
