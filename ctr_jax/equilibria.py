@@ -85,6 +85,8 @@ def find_equilibria(
     integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
     newton: Newton = LOCAL_NEWTON,
     tol: float = 1e-6,
+    free_space_seeds: bool = True,
+    load_steps: int = 16,
 ) -> Equilibria:
     """All equilibria of one configuration reachable from a batch of guesses.
 
@@ -101,6 +103,13 @@ def find_equilibria(
       (`num_guesses`, `key`).
     - `integrator`, `newton`: passed to [`solve`][].
     - `tol`: the merge tolerance.
+    - `free_space_seeds`: for a model with a free-space counterpart (the loaded
+      concentric-tube model: `model.free_space()` and
+      `model.unknowns_from_free_space`), also search the free-space model's
+      equilibria and continue each in the load (`load_steps` uniform steps of the load
+      fraction, each warm-started from the last; a branch that ends at a fold is
+      dropped), and add the results to the guesses. Random guesses alone miss loaded
+      equilibria that the free-space search finds easily.
 
     **Returns:** [`Equilibria`][].
     """
@@ -108,7 +117,17 @@ def find_equilibria(
     q = jnp.asarray(q, dtype=jnp.result_type(float))
     if guesses is None:
         guesses = default_guesses(model, num_guesses, key=key)
-    sols = _solve_batch(model, q, load, jnp.asarray(guesses), integrator, newton)
+    guesses = jnp.asarray(guesses, dtype=q.dtype)
+    if free_space_seeds and hasattr(model, "unknowns_from_free_space"):
+        free = find_equilibria(model.free_space(), q, Load(), num_guesses=num_guesses,
+                               key=key, integrator=integrator, newton=newton, tol=tol)
+        if free.count:
+            seeds = jax.vmap(lambda u: model.unknowns_from_free_space(u, q))(
+                free.solutions.unknowns)
+            seeds = _continue_in_load(model, q, load, seeds, integrator, newton,
+                                      load_steps)
+            guesses = jnp.concatenate([guesses, seeds.astype(guesses.dtype)], axis=0)
+    sols = _solve_batch(model, q, load, guesses, integrator, newton)
     ok = np.asarray(sols.converged)
     u = np.asarray(sols.unknowns)
     # Per unknown, a scale that cannot vanish: the largest value among the roots, but
@@ -124,6 +143,21 @@ def find_equilibria(
     idx = jnp.asarray(keep, dtype=int)
     unique = jax.tree.map(lambda x: x[idx], sols)
     return Equilibria(unique, unique.residual_norm, len(keep))
+
+
+def _continue_in_load(model, q, load, unknowns, integrator, newton, steps):
+    """Roots at zero load followed to `load` in `steps` uniform steps of the load
+    fraction (every root at once); returns the unknowns of those that stay converged."""
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"load_steps must be a positive integer, got {steps!r}")
+    alive = np.ones(unknowns.shape[0], bool)
+    u = unknowns
+    for k in range(1, steps + 1):
+        sols = _solve_batch(model, q, load.scaled(k / steps), u, integrator, newton)
+        ok = np.asarray(sols.converged)
+        alive &= ok
+        u = jnp.where(jnp.asarray(ok)[:, None], sols.unknowns, u)
+    return u[np.flatnonzero(alive)]
 
 
 class PathResult(NamedTuple):

@@ -375,3 +375,21 @@ def test_continuation_falls_back_to_other_paths():
         # Continuation about tube 1 alone does not get there: the fallback is needed.
         assert not bool(_solve(one_path, q).converged), q
 
+
+
+def test_loaded_search_finds_the_free_space_equilibria():
+    """Table 5.1 at α = (0°, 15°, −10°), β = (−0.38, −0.27, −0.12) m has five free-space
+    equilibria; the loaded model at zero load has the same five. Random guesses alone
+    found one of them; seeded by the free-space roots (continued in the load) the
+    search finds all five, each with the free-space tip."""
+    from ctr_jax import find_equilibria
+
+    robot = load_robot(ROBOTS / "table5_1.toml")
+    q = jnp.array([0.0, np.radians(15.0), np.radians(-10.0), -0.38, -0.27, -0.12])
+    free = find_equilibria(robot.free_space(), q, num_guesses=32)
+    loaded = find_equilibria(robot, q, num_guesses=32)
+    assert free.count == 5
+    assert loaded.count == 5
+    order = lambda p: np.asarray(p)[np.lexsort(np.asarray(p).T)]  # noqa: E731
+    np.testing.assert_allclose(order(loaded.solutions.tip_position),
+                               order(free.solutions.tip_position), atol=1e-9)

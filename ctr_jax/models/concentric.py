@@ -791,6 +791,13 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         """The same robot under the free-space model (eqs. 3.19–3.25)."""
         return ConcentricTubeRobot(*self._fields(), torsion_model)
 
+    def unknowns_from_free_space(self, free_unknowns, q):
+        """This model's unknowns at zero load for a root of the free-space model: the
+        same torsions $\\tau_i(0)$, and no bending moment at the base (without load
+        the internal moment vanishes along the whole robot)."""
+        del q
+        return jnp.concatenate([free_unknowns, jnp.zeros(2, free_unknowns.dtype)])
+
     def with_formulation(self, formulation) -> "LoadedConcentricTubeRobot":
         """The same robot with the `"moment"` or `"curvature"` state form."""
         return LoadedConcentricTubeRobot(*self._fields(), formulation)
