@@ -152,6 +152,7 @@ def pose_covariance(
     force_cov=None,
     kind: PoseKind = "position",
     along: bool = False,
+    parameter_cov: dict | None = None,
     **jacobian_options,
 ) -> PoseCovariance:
     """Tip (and, with `along=True`, backbone) uncertainty from actuator and tip-force
@@ -166,6 +167,12 @@ def pose_covariance(
       otherwise); default zero.
     - `kind`: `"position"` or `"planar"`.
     - `along`: also the position covariance at every node of the backbone.
+    - `parameter_cov`: uncertain model parameters, `{field name: covariance}` (a
+      top-level array field of the model, e.g. `"bending_stiffness"`; the covariance of
+      its flattened entries, or their variances, or one variance); their effect
+      $P\\Sigma_\\theta P^T$ is added to the tip's, with $P = \\partial p/\\partial\\theta$
+      by forward-mode differentiation through the solve (tip only). Parameters are
+      taken independent of each other and of $\\tau$ and $F$.
     - `jacobian_options`: passed to [`ctr_jax.jacobians`][] (`integrator`, `newton`, …).
 
     Raises `ValueError` for a covariance of the wrong shape, asymmetric or not positive
@@ -187,6 +194,8 @@ def pose_covariance(
     J, C = pose_sensitivities(jac.tip_position, jac.spatial_jacobian,
                               jac.spatial_compliance, kind)
     cov = J @ S_tau @ J.T + C @ S_F @ C.T
+    if parameter_cov:
+        cov = cov + _parameter_part(model, q, load, parameter_cov, kind, jacobian_options)
     mean = pose_vector(jac.tip_position, jac.tip_rotation, kind)
     pos_along = cov_along = None
     if along:
@@ -201,6 +210,33 @@ def pose_covariance(
         cov_along = jax.vmap(node_cov)(jac.position, jac.spatial_jacobian_along,
                                        jac.spatial_compliance_along)
     return PoseCovariance(mean, 0.5 * (cov + cov.T), J, C, pos_along, cov_along, kind)
+
+
+def _parameter_part(model, q, load, parameter_cov, kind, options):
+    """$\\sum_k P_k \\Sigma_k P_k^T$ over the named parameters."""
+    import equinox as eqx
+
+    from ._core.solve import solve
+
+    solve_options = {k: v for k, v in options.items() if k in ("integrator", "newton")}
+    total = 0.0
+    for name, value in parameter_cov.items():
+        if not isinstance(name, str) or not hasattr(model, name):
+            raise ValueError(f"parameter_cov: {type(model).__name__} has no field {name!r}")
+        theta = getattr(model, name)
+        if not eqx.is_array(theta):
+            raise ValueError(f"parameter_cov: {name!r} is not an array field")
+        S = _covariance(f"parameter_cov[{name!r}]", value, int(np.size(theta)), spd=False)
+
+        def pose_of(flat, name=name, theta=theta):
+            m = eqx.tree_at(lambda mm: getattr(mm, name), model,
+                            flat.reshape(jnp.shape(theta)))
+            sol = solve(m, jnp.asarray(q), load, **solve_options)
+            return pose_vector(sol.tip_position, sol.tip_rotation, kind)
+
+        P = jax.jacfwd(pose_of)(jnp.ravel(theta).astype(float))
+        total = total + P @ S @ P.T
+    return total
 
 
 def ellipse(mean2, cov2, sigma: float = 1.0, num: int = 100):

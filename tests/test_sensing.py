@@ -89,6 +89,28 @@ def test_pose_covariance_is_J_sigma_J_transpose_and_along_ends_at_the_tip():
     assert w[1] / w[0] > 100
 
 
+def test_parameter_covariance_matches_finite_differences():
+    """A 5 % uncertainty in EI, propagated through the solve, against the central
+    difference of the tip in EI."""
+    import equinox as eqx
+
+    q = np.array([0.12, -0.06])
+    var = (0.05 * EI) ** 2
+    pc = sensing.pose_covariance(ROBOT, q, kind="planar",
+                                 parameter_cov={"bending_stiffness": var})
+
+    def pose(ei):
+        m = eqx.tree_at(lambda r: r.bending_stiffness, ROBOT, jnp.asarray(ei))
+        sol = ctr_jax.solve(m, jnp.asarray(q), Load())
+        return np.asarray(sensing.pose_vector(sol.tip_position, sol.tip_rotation, "planar"))
+
+    h = 1e-6 * EI
+    d = (pose(EI + h) - pose(EI - h)) / (2 * h)
+    np.testing.assert_allclose(pc.covariance, var * np.outer(d, d), rtol=1e-6, atol=1e-12)
+    with pytest.raises(ValueError, match="no field"):
+        sensing.pose_covariance(ROBOT, q, kind="planar", parameter_cov={"nope": 1.0})
+
+
 def test_ellipse_has_the_covariance_axes():
     cov = np.array([[4.0, 1.0], [1.0, 2.0]])
     e = sensing.ellipse([1.0, -1.0], cov, sigma=3.0, num=400) - [1.0, -1.0]
