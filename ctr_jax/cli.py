@@ -75,10 +75,12 @@ def build_parser() -> argparse.ArgumentParser:
     jac.add_argument("--json", action="store_true", help="print one JSON object")
 
     from ._sense_cli import add_sense_parser
+    from ._track_cli import add_track_parser
     from ._workspace_cli import add_workspace_parser
 
     add_workspace_parser(sub)
     add_sense_parser(sub)
+    add_track_parser(sub)
 
     demo = sub.add_parser(
         "demo", help="workspace of the built-in Table 5.1 robot, with its plot",
@@ -252,6 +254,10 @@ def main(argv=None) -> int:
             from ._workspace_cli import cmd_workspace
 
             return cmd_workspace(args)
+        if args.command == "track":
+            from ._track_cli import cmd_track
+
+            return cmd_track(args)
         if args.command == "sense":
             from ._sense_cli import cmd_sense
 

@@ -69,3 +69,47 @@ def _equal_3d(ax, points):
     ax.set_xlim(centre[0] - half, centre[0] + half)
     ax.set_ylim(centre[1] - half, centre[1] + half)
     ax.set_zlim(centre[2] - half, centre[2] + half)
+
+
+def plot_track(model, load, trace, commands, path=None, *, title=None, instants: int = 5):
+    """Draw a tracked trajectory ([`ctr_jax.control.track`][]): the robot at `instants`
+    moments (for concentric tubes inner red, middle blue, outer black, as in Figure
+    5.4), the commanded tip path (dashed) and the achieved one.
+
+    **Returns:** the matplotlib figure (written as a PNG to `path` if given).
+    """
+    from ._core.solve import solve
+
+    plt = _matplotlib()
+    colors = ["tab:red", "tab:blue", "k", "tab:green", "tab:orange"]
+    qs = np.asarray(trace.q)
+    fig = plt.figure(figsize=(7, 6.5))
+    ax = fig.add_subplot(1, 1, 1, projection="3d")
+    points = []
+    for k in np.linspace(0, len(qs) - 1, instants).astype(int):
+        sol = solve(model, qs[k], load)
+        if not bool(sol.converged):
+            continue
+        for i, (_, pts) in enumerate(model.plot_layers(sol)):
+            pts = np.asarray(pts)
+            points.append(pts)
+            ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color=colors[i % len(colors)],
+                    lw=1.0 + 0.8 * i, alpha=0.8)
+    cmd = np.asarray(commands)
+    tip = np.asarray(trace.tip_position)
+    ax.plot(cmd[:, 0], cmd[:, 1], cmd[:, 2], "g--", lw=1.5, label="commanded")
+    ax.plot(tip[:, 0], tip[:, 1], tip[:, 2], "m-", lw=1.5, label="achieved tip")
+    _equal_3d(ax, np.concatenate(points + [cmd, tip]))
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.legend(loc="upper left", fontsize=8)
+    err = 1e3 * np.asarray(trace.position_error)
+    fig.suptitle(title or "resolved-rate tracking")
+    ax.set_title(f"position error: mean {err.mean():.2g} mm, max {err.max():.2g} mm",
+                 fontsize=9)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig

@@ -100,3 +100,35 @@ def test_jacobian_command_prints_matrices(capsys):
     assert np.isclose(Cb[0, 0], L**3 / (3 * EI), rtol=1e-4)
     assert np.isclose(Cb[4, 0], L**2 / (2 * EI), rtol=1e-4)
     assert np.isclose(Cs[0, 0], -(L**3) / (6 * EI), rtol=1e-4)
+
+
+def test_track_writes_trace_summary_and_plot(tmp_path, capsys):
+    """`ctr-jax track` on the planar robot with the built-in V (offsets from the
+    initial tip): the files, their columns, and errors for a bad trajectory file."""
+    import csv
+
+    out = tmp_path / "trk"
+    code = main(["track", "planar_prototype", "--trajectory", "v_trace", "--position-only",
+                 "--out", str(out)])
+    assert code == 0
+    with open(out / "trace.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 91
+    assert {"q1", "q2", "px", "command_px", "position_error_mm", "snapped"} <= set(rows[0])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["poses"] == 91 and summary["not_converged"] == 0
+    # The command starts at the initial tip (an offset of zero).
+    assert float(rows[0]["command_px"]) == pytest.approx(0.242, abs=1e-9)
+    assert (out / "track.png").stat().st_size > 0
+    capsys.readouterr()
+    bad = tmp_path / "bad.csv"
+    bad.write_text("x,y\n1,2\n")
+    assert main(["track", "planar_prototype", "--trajectory", str(bad), "--out",
+                 str(out)]) == 2
+    assert "needs columns px, py, pz" in capsys.readouterr().err
+    bad.write_text("px,py,pz,r11\n0,0,0,1\n")
+    assert main(["track", "planar_prototype", "--trajectory", str(bad), "--out",
+                 str(out)]) == 2
+    assert "rotation columns incomplete" in capsys.readouterr().err
+    assert main(["track", "cantilever", "--trajectory", "v_trace", "--out", str(out)]) == 2
+    assert "no actuators" in capsys.readouterr().err
