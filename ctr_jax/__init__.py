@@ -1,64 +1,85 @@
 """ctr-jax: a differentiable simulator for continuum robots, in JAX."""
 
+import importlib
 import importlib.metadata
 
-from . import _lie as lie
 from . import _xla
-from . import analytic as analytic
-from . import calibration as calibration
-from . import control as control
-from . import equilibria as equilibria
-from . import io as io
-from . import sensing as sensing
-from . import workspace as workspace
-from ._cache import enable_compilation_cache as enable_compilation_cache
-from ._core.batch import BatchSolution as BatchSolution
-from ._core.batch import solve_batch as solve_batch
-from ._core.integrate import RK4 as RK4
-from ._core.integrate import AbstractIntegrator as AbstractIntegrator
-from ._core.integrate import Adaptive as Adaptive
-from ._core.integrate import FixedStep as FixedStep
-from ._core.integrate import ModelDefault as ModelDefault
-from ._core.integrate import integrate as integrate
-from ._core.problem import AbstractRobotModel as AbstractRobotModel
-from ._core.problem import Segment as Segment
-from ._core.shooting import Newton as Newton
-from ._core.solve import Solution as Solution
-from ._core.solve import solve as solve
-from ._load import Load as Load
-from ._schema import RobotFileError as RobotFileError
-from .equilibria import find_equilibria as find_equilibria
-from .equilibria import follow_path as follow_path
-from .io import load_robot as load_robot
-from .jacobians import Jacobians as Jacobians
-from .jacobians import jacobian_json as jacobian_json
-from .jacobians import jacobians as jacobians
-from .models.concentric import AbstractConcentricTubeRobot as AbstractConcentricTubeRobot
-from .models.concentric import ConcentricTubeRobot as ConcentricTubeRobot
-from .models.concentric import ConstantPrecurvature as ConstantPrecurvature
-from .models.concentric import LoadedConcentricTubeRobot as LoadedConcentricTubeRobot
-from .models.concentric import PolynomialPrecurvature as PolynomialPrecurvature
-from .models.concentric import TabulatedPrecurvature as TabulatedPrecurvature
-from .models.concentric import Tube as Tube
-from .models.concentric import make_robot as concentric_tube_robot
-from .models.rod import Rod as Rod
-from .models.tendon import TendonRobot as TendonRobot
-from .models.tendon_routes import AbstractRoute as AbstractRoute
-from .models.tendon_routes import HelicalRoute as HelicalRoute
-from .models.tendon_routes import PolynomialAngleRoute as PolynomialAngleRoute
-from .models.tendon_routes import StraightRoute as StraightRoute
-from .models.tendon_routes import TabulatedRoute as TabulatedRoute
-from .plot import plot_solution as plot_solution
-from .realtime import RealtimeResult as RealtimeResult
-from .realtime import realtime_solver as realtime_solver
 
-# Before any computation starts JAX's CPU backend (importing computes nothing).
+# Before anything starts JAX's backends (this module does not import JAX).
 _xla.configure()
 
 try:
     __version__ = importlib.metadata.version("ctr_jax")
 except importlib.metadata.PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0"
+
+# The public names are imported on first use (PEP 562), so that `import ctr_jax` and the
+# command line's `--help` do not pay for importing JAX.
+_SUBMODULES = frozenset(
+    {"analytic", "calibration", "control", "equilibria", "io", "sensing", "workspace"}
+)
+_ATTRIBUTES = {
+    "lie": ("._lie", None),
+    "enable_compilation_cache": ("._cache", "enable_compilation_cache"),
+    "BatchSolution": ("._core.batch", "BatchSolution"),
+    "solve_batch": ("._core.batch", "solve_batch"),
+    "RK4": ("._core.integrate", "RK4"),
+    "AbstractIntegrator": ("._core.integrate", "AbstractIntegrator"),
+    "Adaptive": ("._core.integrate", "Adaptive"),
+    "FixedStep": ("._core.integrate", "FixedStep"),
+    "ModelDefault": ("._core.integrate", "ModelDefault"),
+    "integrate": ("._core.integrate", "integrate"),
+    "AbstractRobotModel": ("._core.problem", "AbstractRobotModel"),
+    "Segment": ("._core.problem", "Segment"),
+    "Newton": ("._core.shooting", "Newton"),
+    "Solution": ("._core.solve", "Solution"),
+    "solve": ("._core.solve", "solve"),
+    "Load": ("._load", "Load"),
+    "RobotFileError": ("._schema", "RobotFileError"),
+    "find_equilibria": (".equilibria", "find_equilibria"),
+    "follow_path": (".equilibria", "follow_path"),
+    "load_robot": (".io", "load_robot"),
+    "Jacobians": (".jacobians", "Jacobians"),
+    "jacobian_json": (".jacobians", "jacobian_json"),
+    "jacobians": (".jacobians", "jacobians"),
+    "AbstractConcentricTubeRobot": (".models.concentric", "AbstractConcentricTubeRobot"),
+    "ConcentricTubeRobot": (".models.concentric", "ConcentricTubeRobot"),
+    "ConstantPrecurvature": (".models.concentric", "ConstantPrecurvature"),
+    "LoadedConcentricTubeRobot": (".models.concentric", "LoadedConcentricTubeRobot"),
+    "PolynomialPrecurvature": (".models.concentric", "PolynomialPrecurvature"),
+    "TabulatedPrecurvature": (".models.concentric", "TabulatedPrecurvature"),
+    "Tube": (".models.concentric", "Tube"),
+    "concentric_tube_robot": (".models.concentric", "make_robot"),
+    "Rod": (".models.rod", "Rod"),
+    "TendonRobot": (".models.tendon", "TendonRobot"),
+    "AbstractRoute": (".models.tendon_routes", "AbstractRoute"),
+    "HelicalRoute": (".models.tendon_routes", "HelicalRoute"),
+    "PolynomialAngleRoute": (".models.tendon_routes", "PolynomialAngleRoute"),
+    "StraightRoute": (".models.tendon_routes", "StraightRoute"),
+    "TabulatedRoute": (".models.tendon_routes", "TabulatedRoute"),
+    "plot_solution": (".plot", "plot_solution"),
+    "RealtimeResult": (".realtime", "RealtimeResult"),
+    "realtime_solver": (".realtime", "realtime_solver"),
+}
+
+
+def __getattr__(name):
+    if name in _SUBMODULES:
+        value = importlib.import_module(f".{name}", __name__)
+    elif name in _ATTRIBUTES:
+        module, attribute = _ATTRIBUTES[name]
+        value = importlib.import_module(module, __name__)
+        if attribute is not None:
+            value = getattr(value, attribute)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | _SUBMODULES | set(_ATTRIBUTES))
+
 
 __all__ = [
     "AbstractConcentricTubeRobot",
@@ -105,6 +126,7 @@ __all__ = [
     "load_robot",
     "plot_solution",
     "realtime_solver",
+    "sensing",
     "solve",
     "solve_batch",
     "workspace",

@@ -21,6 +21,7 @@ non-empty value) to leave `XLA_FLAGS` alone; a threshold already in `XLA_FLAGS` 
 """
 
 import os
+import sys
 
 ENV_OFF = "CTR_JAX_NO_XLA_TUNING"
 OPTION = "xla_cpu_small_while_loop_byte_threshold"
@@ -52,6 +53,8 @@ def configure() -> bool:
     if os.environ.get(ENV_OFF):
         return False
     os.environ["XLA_FLAGS"] = tuned_xla_flags(os.environ.get("XLA_FLAGS", ""))
+    if "jax" not in sys.modules:  # nothing can have started a backend yet
+        return True
     try:
         from jax._src import xla_bridge
 

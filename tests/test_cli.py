@@ -132,3 +132,14 @@ def test_track_writes_trace_summary_and_plot(tmp_path, capsys):
     assert "rotation columns incomplete" in capsys.readouterr().err
     assert main(["track", "cantilever", "--trajectory", "v_trace", "--out", str(out)]) == 2
     assert "no actuators" in capsys.readouterr().err
+
+
+def test_help_does_not_import_jax():
+    """`import ctr_jax` and `ctr-jax --help` stay light: the public names are imported
+    on first use."""
+    code = ("import sys, ctr_jax, ctr_jax.cli as c\n"
+            "c.build_parser()\n"
+            "assert 'jax' not in sys.modules, 'jax imported'\n"
+            "assert ctr_jax.Load.__name__ == 'Load' and 'jax' in sys.modules\n"
+            "assert 'solve' in dir(ctr_jax)\n")
+    subprocess.run([sys.executable, "-c", code], check=True)
