@@ -12,8 +12,9 @@ starting with `#` are comments):
 
 Writes to DIR: `trace.csv` (per commanded pose: the actuation `q1` … `qn`, the achieved
 tip, the command, position error in mm, angle error in degrees, and whether the step
-was accepted, snapped or converged), `summary.json` (error statistics) and `track.png`
-(the robot at five instants, commanded and achieved tip paths).
+was accepted, snapped or converged), `summary.json` (error statistics), `track.png`
+(the robot at five instants, commanded and achieved tip paths) and, with `--animate`,
+`track.gif`.
 """
 
 import csv
@@ -48,6 +49,8 @@ def add_track_parser(subparsers) -> None:
                    help="track positions only (rotation weights zero)")
     p.add_argument("--iterations-per-pose", type=int, default=3, metavar="K",
                    help="controller iterations per commanded pose (default 3)")
+    p.add_argument("--animate", action="store_true",
+                   help="also write track.gif, the robot following the trajectory")
     p.add_argument("--damping", type=float, default=1.0,
                    help="damping factor of eq. 5.33 (the dissertation's 250 Hz loop: 40; "
                    "default 1 for offline tracking with few iterations per pose)")
@@ -129,7 +132,7 @@ def cmd_track(args) -> int:
         _load,
         _load_model,
     )
-    from .plot import plot_track
+    from .plot import animate_track, plot_track
 
     if args.iterations_per_pose < 1:
         raise CliError(f"--iterations-per-pose {args.iterations_per_pose}: must be positive")
@@ -146,7 +149,7 @@ def cmd_track(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise CliError(f"{out}: cannot create the output folder ({e.strerror})") from None
-    for name in ("trace.csv", "summary.json", "track.png"):
+    for name in ("trace.csv", "summary.json", "track.png", "track.gif"):
         _check_writable(out / name)
     ctrl = control.ResolvedRates.for_robot(model, load, position_only=args.position_only,
                                            damping=args.damping)
@@ -193,6 +196,9 @@ def cmd_track(args) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     plot_track(model, load, trace, positions, out / "track.png",
                title=f"{Path(args.robot).stem}: tracking {Path(args.trajectory).stem}")
+    if args.animate:
+        animate_track(model, load, trace, positions, out / "track.gif",
+                      title=f"{Path(args.robot).stem}: tracking {Path(args.trajectory).stem}")
     print(f"tracked {summary['poses']} poses: position error mean "
           f"{summary['position_error_mm_mean']:.3g} mm, max {summary['position_error_mm_max']:.3g}"
           f" mm; {summary['refused_steps']} steps refused, {summary['snaps']} snaps; wrote "

@@ -113,3 +113,51 @@ def plot_track(model, load, trace, commands, path=None, *, title=None, instants:
         fig.savefig(path, dpi=110)
         plt.close(fig)
     return fig
+
+
+def animate_track(model, load, trace, commands, path, *, frames: int = 30, fps: int = 10,
+                  title=None):
+    """A GIF of a tracked trajectory: the robot at `frames` instants following the
+    commanded path (dashed), the achieved tip path growing behind it. Written with
+    matplotlib's Pillow writer to `path`."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    from ._core.solve import solve
+
+    plt = _matplotlib()
+    colors = ["tab:red", "tab:blue", "k", "tab:green", "tab:orange"]
+    qs = np.asarray(trace.q)
+    tip = np.asarray(trace.tip_position)
+    cmd = np.asarray(commands)
+    ks = np.unique(np.linspace(0, len(qs) - 1, frames).astype(int))
+    shapes = []
+    for k in ks:
+        sol = solve(model, qs[k], load)
+        layers = [np.asarray(p) for _, p in model.plot_layers(sol)] if bool(
+            sol.converged) else []
+        shapes.append(layers)
+    fig = plt.figure(figsize=(6, 5.5))
+    ax = fig.add_subplot(1, 1, 1, projection="3d")
+    _equal_3d(ax, np.concatenate([p for s in shapes for p in s] + [cmd, tip]))
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.plot(cmd[:, 0], cmd[:, 1], cmd[:, 2], "g--", lw=1.2, label="commanded")
+    (achieved,) = ax.plot([], [], [], "m-", lw=1.5, label="achieved tip")
+    n_layers = max((len(s) for s in shapes), default=0)
+    lines = [ax.plot([], [], [], color=colors[i % len(colors)], lw=1.0 + 0.8 * i)[0]
+             for i in range(n_layers)]
+    ax.legend(loc="upper left", fontsize=8)
+    fig.suptitle(title or "resolved-rate tracking")
+
+    def draw(f):
+        for line, pts in zip(lines, shapes[f]):
+            line.set_data_3d(pts[:, 0], pts[:, 1], pts[:, 2])
+        t = tip[: ks[f] + 1]
+        achieved.set_data_3d(t[:, 0], t[:, 1], t[:, 2])
+        return [*lines, achieved]
+
+    anim = FuncAnimation(fig, draw, frames=len(ks), interval=1000 / fps, blit=False)
+    anim.save(str(path), writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return path

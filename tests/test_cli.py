@@ -109,7 +109,7 @@ def test_track_writes_trace_summary_and_plot(tmp_path, capsys):
 
     out = tmp_path / "trk"
     code = main(["track", "planar_prototype", "--trajectory", "v_trace", "--position-only",
-                 "--out", str(out)])
+                 "--out", str(out), "--animate"])
     assert code == 0
     with open(out / "trace.csv") as f:
         rows = list(csv.DictReader(f))
@@ -120,6 +120,7 @@ def test_track_writes_trace_summary_and_plot(tmp_path, capsys):
     # The command starts at the initial tip (an offset of zero).
     assert float(rows[0]["command_px"]) == pytest.approx(0.242, abs=1e-9)
     assert (out / "track.png").stat().st_size > 0
+    assert (out / "track.gif").read_bytes()[:6] in (b"GIF87a", b"GIF89a")
     capsys.readouterr()
     bad = tmp_path / "bad.csv"
     bad.write_text("x,y\n1,2\n")
