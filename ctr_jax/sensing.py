@@ -26,7 +26,11 @@ $\\Sigma_F \\leftarrow \\Sigma_{t-1}(F) + W$ (a random-walk force). Each step so
 model once, warm-started, and takes $J$, $C$ from the same compiled call
 ([`ctr_jax.realtime_solver`][]); the update uses Cholesky solves and the Joseph form.
 Everything is SI inside: [`dissertation_measurement_cov`][] converts (5.50)'s mm², deg²
-and (mN m)² once.
+and (mN m)² once. Beyond the dissertation: `iterations > 1` relinearises each step at
+its updated estimate (the iterated EKF, for large deflections per step), and
+`actuation_in_update=False` counts the actuation measurement once (the published
+update uses it twice and is overconfident; `benchmarks/force_sensing.py` measures the
+3σ coverage of each variant).
 """
 
 import math
@@ -369,9 +373,11 @@ class ForceEKF:
         return state.covariance[..., k:, k:]
 
     def pose(self, state: FilterState):
+        """The estimated pose vector."""
         return state.mean[..., : self.num_pose]
 
     def pose_covariance(self, state: FilterState):
+        """Its covariance."""
         return state.covariance[..., : self.num_pose, : self.num_pose]
 
     def _wrench(self, F):
