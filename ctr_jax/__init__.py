@@ -2,6 +2,8 @@
 
 import importlib
 import importlib.metadata
+import sys
+import types
 
 from . import _xla
 
@@ -79,6 +81,22 @@ def __getattr__(name):
 
 def __dir__():
     return sorted(set(globals()) | _SUBMODULES | set(_ATTRIBUTES))
+
+
+class _Package(types.ModuleType):
+    """`ctr_jax.jacobians` is the function, as before the names were lazy: importing
+    the submodule of the same name (which Python binds on the package) keeps the
+    function there."""
+
+    def __setattr__(self, name, value):
+        if name in _FUNCTION_OVER_MODULE and isinstance(value, types.ModuleType):
+            value = getattr(value, name)
+        super().__setattr__(name, value)
+
+
+# Public functions that share their name with a submodule.
+_FUNCTION_OVER_MODULE = frozenset({"jacobians"})
+sys.modules[__name__].__class__ = _Package
 
 
 __all__ = [
