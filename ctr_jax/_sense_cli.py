@@ -23,6 +23,8 @@ FORCE_NAMES = ("F_x", "F_y", "F_z")
 
 def add_sense_parser(subparsers) -> None:
     """Add `ctr-jax sense` to the command line's subparsers."""
+    from .cli import _add_robot_argument
+
     p = subparsers.add_parser(
         "sense",
         help="estimate the tip force from measured tip poses (extended Kalman filter)",
@@ -32,8 +34,7 @@ def add_sense_parser(subparsers) -> None:
         "x, y, theta, q1..qn (--measurement planar) or px, py, pz, q1..qn (position), "
         "SI units. Writes the estimates and their covariances as CSV.",
     )
-    p.add_argument("robot", metavar="ROBOT.toml",
-                   help="robot file, or the name of a built-in robot (e.g. planar_prototype)")
+    _add_robot_argument(p, "planar_prototype")
     p.add_argument("--measurements", required=True, metavar="FILE.csv",
                    help="measured poses and actuations, one row per time step")
     p.add_argument("--out", metavar="FILE.csv",
@@ -62,34 +63,19 @@ def add_sense_parser(subparsers) -> None:
 
 
 def _read(path: Path, columns):
+    from ._csv import numbers, read_rows
     from .cli import CliError
 
-    try:
-        with open(path, newline="") as f:
-            reader = csv.DictReader(f)
-            header = reader.fieldnames or []
-            missing = [c for c in columns if c not in header]
-            if missing:
-                raise CliError(f"{path}: missing column(s) {', '.join(missing)} (header: "
-                               f"{', '.join(header) or 'none'})")
-            rows = []
-            for i, row in enumerate(reader, start=2):
-                try:
-                    values = [float(row[c]) for c in columns]
-                except (TypeError, ValueError):
-                    raise CliError(f"{path}: line {i}: every one of {', '.join(columns)} "
-                                   f"must be a number") from None
-                if not all(math.isfinite(v) for v in values):
-                    raise CliError(f"{path}: line {i}: values must be finite")
-                rows.append(values)
-    except FileNotFoundError:
-        raise CliError(f"{path}: no such file") from None
-    except (OSError, csv.Error, UnicodeDecodeError) as e:
-        raise CliError(f"{path}: cannot read ({e})") from None
-    if len(rows) < 2:
+    header, rows = read_rows(path)
+    missing = [c for c in columns if c not in header]
+    if missing:
+        raise CliError(f"{path}: missing column(s) {', '.join(missing)} (header: "
+                       f"{', '.join(header) or 'none'})")
+    values = numbers(path, rows, columns, lambda i: f"line {i + 2}")
+    if len(values) < 2:
         raise CliError(f"{path}: at least two measurements are needed (the first "
-                       f"initialises the filter), got {len(rows)}")
-    return rows
+                       f"initialises the filter), got {len(values)}")
+    return values
 
 
 def cmd_sense(args) -> int:

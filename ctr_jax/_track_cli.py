@@ -27,7 +27,7 @@ ROTATION_COLUMNS = tuple(f"r{i}{j}" for i in range(1, 4) for j in range(1, 4))
 
 def add_track_parser(subparsers) -> None:
     """Add `ctr-jax track` to the command line's subparsers."""
-    from .cli import _add_actuation_options, _add_load_options
+    from .cli import _add_actuation_options, _add_load_options, _add_robot_argument
 
     p = subparsers.add_parser(
         "track",
@@ -38,8 +38,7 @@ def add_track_parser(subparsers) -> None:
         "Columns: px, py, pz (m, base frame) or dx, dy, dz (offsets from the initial tip), "
         "optionally r11..r33. Built-in trajectory: v_trace (Figure 5.4's V, 20 mm).",
     )
-    p.add_argument("robot", metavar="ROBOT.toml",
-                   help="robot file, or the name of a built-in robot (e.g. table5_1)")
+    _add_robot_argument(p)
     p.add_argument("--trajectory", required=True, metavar="FILE.csv",
                    help="commanded tip poses, one per row (or a built-in: v_trace)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -58,33 +57,20 @@ def add_track_parser(subparsers) -> None:
 
 def resolve_trajectory(path) -> Path:
     """`path` itself if it exists, else a built-in trajectory of that name."""
-    from .io import BUILTIN_DIR
+    from .io import resolve_builtin
 
-    path = Path(path)
-    if path.exists():
-        return path
-    candidate = BUILTIN_DIR / (path.stem + ".csv")
-    if path.parent == Path(".") and candidate.exists():
-        return candidate
-    return path
+    return resolve_builtin(path, ".csv")
 
 
 def read_trajectory(path):
     """(positions or offsets (T, 3), relative: bool, rotations (T, 3, 3) or None)."""
     import numpy as np
 
+    from ._csv import numbers, read_rows
     from .cli import CliError
 
-    try:
-        with open(path, newline="") as f:
-            # Lines starting with '#' are comments.
-            reader = csv.DictReader(line for line in f if not line.lstrip().startswith("#"))
-            header = reader.fieldnames or []
-            rows = list(reader)
-    except FileNotFoundError:
-        raise CliError(f"{path}: no such file (built-in trajectories: v_trace)") from None
-    except (OSError, csv.Error, UnicodeDecodeError) as e:
-        raise CliError(f"{path}: cannot read ({e})") from None
+    header, rows = read_rows(path, comments=True,
+                             missing_hint=" (built-in trajectories: v_trace)")
     if all(c in header for c in ("px", "py", "pz")):
         cols, relative = ("px", "py", "pz"), False
     elif all(c in header for c in ("dx", "dy", "dz")):
@@ -97,15 +83,7 @@ def read_trajectory(path):
         missing = [c for c in ROTATION_COLUMNS if c not in header]
         raise CliError(f"{path}: rotation columns incomplete (missing {', '.join(missing)})")
     wanted = cols + (ROTATION_COLUMNS if with_rot else ())
-    values = []
-    for i, row in enumerate(rows, start=1):
-        try:
-            v = [float(row[c]) for c in wanted]
-        except (TypeError, ValueError):
-            raise CliError(f"{path}: pose {i}: {', '.join(wanted)} must be numbers") from None
-        if not all(math.isfinite(x) for x in v):
-            raise CliError(f"{path}: pose {i}: values must be finite")
-        values.append(v)
+    values = numbers(path, rows, wanted, lambda i: f"pose {i + 1}")
     if not values:
         raise CliError(f"{path}: no poses")
     a = np.asarray(values)

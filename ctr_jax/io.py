@@ -75,16 +75,22 @@ def builtin_robots() -> list[str]:
     return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
 
 
-def resolve_robot_path(path: str | Path) -> Path:
-    """`path` itself if it exists, else the built-in robot file of that name
-    (`"table5_1"` or `"table5_1.toml"`)."""
+def resolve_builtin(path: str | Path, suffix: str) -> Path:
+    """`path` itself if it exists, else the file of that name with `suffix` shipped
+    with ctr-jax (robot files, trajectories), else `path` unchanged."""
     path = Path(path)
     if path.exists():
         return path
-    candidate = BUILTIN_DIR / (path.stem + ".toml")
+    candidate = BUILTIN_DIR / (path.stem + suffix)
     if path.parent == Path(".") and candidate.exists():
         return candidate
     return path
+
+
+def resolve_robot_path(path: str | Path) -> Path:
+    """`path` itself if it exists, else the built-in robot file of that name
+    (`"table5_1"` or `"table5_1.toml"`)."""
+    return resolve_builtin(path, ".toml")
 
 
 def load_robot(path: str | Path) -> AbstractRobotModel:
