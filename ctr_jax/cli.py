@@ -20,6 +20,11 @@ def _version():
     return __version__
 
 
+def _add_robot_argument(p, example="table5_1"):
+    p.add_argument("robot", metavar="ROBOT.toml",
+                   help=f"robot file, or the name of a built-in robot (e.g. {example})")
+
+
 def _add_load_options(p):
     p.add_argument("--tip-force", nargs=3, type=float, metavar=("FX", "FY", "FZ"),
                    help="tip force in the base frame (N)")
@@ -48,8 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     solve = sub.add_parser("solve", help="solve one configuration of a robot file",
                            description="Solve one configuration of the robot in ROBOT.toml.")
-    solve.add_argument("robot", metavar="ROBOT.toml",
-                       help="robot file, or the name of a built-in robot (e.g. table5_1)")
+    _add_robot_argument(solve)
     _add_actuation_options(solve)
     _add_load_options(solve)
     solve.add_argument("--json", action="store_true", help="print the result as one JSON object")
@@ -63,8 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Spatial and body Jacobian J (6 x n_q) and compliance C (6 x 6, "
         "with respect to the tip wrench [F; L] in the base frame) of the robot in "
         "ROBOT.toml, at the tip and on request along the robot (dissertation 5.1).")
-    jac.add_argument("robot", metavar="ROBOT.toml",
-                     help="robot file, or the name of a built-in robot (e.g. table5_1)")
+    _add_robot_argument(jac)
     _add_actuation_options(jac)
     _add_load_options(jac)
     jac.add_argument("--method", default="propagation",
