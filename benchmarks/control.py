@@ -74,26 +74,13 @@ def figure(robot, runs, path):
     import matplotlib.pyplot as plt
     import numpy as np
 
-    import ctr_jax
+    from ctr_jax.plot import draw_track
 
-    colors = ["tab:red", "tab:blue", "k"]
     fig, axes = plt.subplots(1, len(runs), figsize=(6 * len(runs), 6),
                              subplot_kw={"projection": "3d"})
     for ax, (title, load, cmd, trace) in zip(np.atleast_1d(axes), runs):
-        qs = np.asarray(trace.q)
-        for k in np.linspace(0, len(qs) - 1, 5).astype(int):
-            sol = ctr_jax.solve(robot, qs[k], load)
-            for i, (_, pts) in enumerate(robot.plot_layers(sol)):
-                ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color=colors[min(i, 2)],
-                        lw=1.0 + 0.8 * i, alpha=0.8)
-        tip = np.asarray(trace.tip_position)
-        ax.plot(cmd[:, 0], cmd[:, 1], cmd[:, 2], "g--", lw=1.5, label="commanded")
-        ax.plot(tip[:, 0], tip[:, 1], tip[:, 2], "m-", lw=1.5, label="achieved tip")
+        draw_track(ax, robot, load, trace, cmd)
         ax.set_title(title)
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.set_zlabel("z (m)")
-        ax.legend(loc="upper left")
     fig.suptitle('Figure 5.4: the Table 5.1 robot traces a "V" (inner red, middle blue, '
                  "outer black)")
     fig.tight_layout()

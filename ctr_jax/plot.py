@@ -71,39 +71,64 @@ def _equal_3d(ax, points):
     ax.set_zlim(centre[2] - half, centre[2] + half)
 
 
-def plot_track(model, load, trace, commands, path=None, *, title=None, instants: int = 5):
-    """Draw a tracked trajectory ([`ctr_jax.control.track`][]): the robot at `instants`
-    moments (for concentric tubes inner red, middle blue, outer black, as in Figure
-    5.4), the commanded tip path (dashed) and the achieved one.
+# Layer colours of a tracked robot: for concentric tubes inner red, middle blue, outer
+# black, as in Figure 5.4.
+_TRACK_COLORS = ["tab:red", "tab:blue", "k", "tab:green", "tab:orange"]
 
-    **Returns:** the matplotlib figure (written as a PNG to `path` if given).
-    """
+
+def _track_shapes(model, load, trace, count):
+    """The solved layers (lists of (nodes, 3) arrays) at `count` evenly spaced steps
+    of a trace, and those steps; a step whose re-solve fails has no layers."""
     from ._core.solve import solve
 
-    plt = _matplotlib()
-    colors = ["tab:red", "tab:blue", "k", "tab:green", "tab:orange"]
     qs = np.asarray(trace.q)
-    fig = plt.figure(figsize=(7, 6.5))
-    ax = fig.add_subplot(1, 1, 1, projection="3d")
-    points = []
-    for k in np.linspace(0, len(qs) - 1, instants).astype(int):
+    steps = np.unique(np.linspace(0, len(qs) - 1, count).astype(int))
+    shapes = []
+    for k in steps:
         sol = solve(model, qs[k], load)
-        if not bool(sol.converged):
-            continue
-        for i, (_, pts) in enumerate(model.plot_layers(sol)):
-            pts = np.asarray(pts)
-            points.append(pts)
-            ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color=colors[i % len(colors)],
-                    lw=1.0 + 0.8 * i, alpha=0.8)
+        shapes.append([np.asarray(p) for _, p in model.plot_layers(sol)]
+                      if bool(sol.converged) else [])
+    return shapes, steps
+
+
+def _track_axes(ax, shapes, commands, tip, drawn=None):
+    """Commanded (dashed) and achieved tip paths (the first `drawn` points of the
+    achieved one; default all), axes equal over everything, labels. Returns the
+    achieved path's line."""
     cmd = np.asarray(commands)
-    tip = np.asarray(trace.tip_position)
+    shown = tip if drawn is None else tip[:drawn]
     ax.plot(cmd[:, 0], cmd[:, 1], cmd[:, 2], "g--", lw=1.5, label="commanded")
-    ax.plot(tip[:, 0], tip[:, 1], tip[:, 2], "m-", lw=1.5, label="achieved tip")
-    _equal_3d(ax, np.concatenate(points + [cmd, tip]))
+    line = ax.plot(shown[:, 0], shown[:, 1], shown[:, 2], "m-", lw=1.5,
+                   label="achieved tip")[0]
+    _equal_3d(ax, np.concatenate([p for layers in shapes for p in layers] + [cmd, tip]))
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
     ax.legend(loc="upper left", fontsize=8)
+    return line
+
+
+def draw_track(ax, model, load, trace, commands, *, instants: int = 5):
+    """Draw a tracked trajectory ([`ctr_jax.control.track`][]) on 3-D axes `ax`: the
+    robot at `instants` moments, the commanded tip path (dashed) and the achieved
+    one."""
+    shapes, _ = _track_shapes(model, load, trace, instants)
+    for layers in shapes:
+        for i, pts in enumerate(layers):
+            ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color=_TRACK_COLORS[i % len(_TRACK_COLORS)],
+                    lw=1.0 + 0.8 * i, alpha=0.8)
+    _track_axes(ax, shapes, commands, np.asarray(trace.tip_position))
+
+
+def plot_track(model, load, trace, commands, path=None, *, title=None, instants: int = 5):
+    """[`draw_track`][] on a figure of its own, with the tracking error in the title.
+
+    **Returns:** the matplotlib figure (written as a PNG to `path` if given).
+    """
+    plt = _matplotlib()
+    fig = plt.figure(figsize=(7, 6.5))
+    ax = fig.add_subplot(1, 1, 1, projection="3d")
+    draw_track(ax, model, load, trace, commands, instants=instants)
     err = 1e3 * np.asarray(trace.position_error)
     fig.suptitle(title or "resolved-rate tracking")
     ax.set_title(f"position error: mean {err.mean():.2g} mm, max {err.max():.2g} mm",
@@ -122,32 +147,15 @@ def animate_track(model, load, trace, commands, path, *, frames: int = 30, fps: 
     matplotlib's Pillow writer to `path`."""
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    from ._core.solve import solve
-
     plt = _matplotlib()
-    colors = ["tab:red", "tab:blue", "k", "tab:green", "tab:orange"]
-    qs = np.asarray(trace.q)
     tip = np.asarray(trace.tip_position)
-    cmd = np.asarray(commands)
-    ks = np.unique(np.linspace(0, len(qs) - 1, frames).astype(int))
-    shapes = []
-    for k in ks:
-        sol = solve(model, qs[k], load)
-        layers = [np.asarray(p) for _, p in model.plot_layers(sol)] if bool(
-            sol.converged) else []
-        shapes.append(layers)
+    shapes, ks = _track_shapes(model, load, trace, frames)
     fig = plt.figure(figsize=(6, 5.5))
     ax = fig.add_subplot(1, 1, 1, projection="3d")
-    _equal_3d(ax, np.concatenate([p for s in shapes for p in s] + [cmd, tip]))
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
-    ax.plot(cmd[:, 0], cmd[:, 1], cmd[:, 2], "g--", lw=1.2, label="commanded")
-    (achieved,) = ax.plot([], [], [], "m-", lw=1.5, label="achieved tip")
-    n_layers = max((len(s) for s in shapes), default=0)
-    lines = [ax.plot([], [], [], color=colors[i % len(colors)], lw=1.0 + 0.8 * i)[0]
-             for i in range(n_layers)]
-    ax.legend(loc="upper left", fontsize=8)
+    achieved = _track_axes(ax, shapes, commands, tip, drawn=0)
+    n_layers = max((len(layers) for layers in shapes), default=0)
+    lines = [ax.plot([], [], [], color=_TRACK_COLORS[i % len(_TRACK_COLORS)],
+                     lw=1.0 + 0.8 * i)[0] for i in range(n_layers)]
     fig.suptitle(title or "resolved-rate tracking")
 
     def draw(f):
