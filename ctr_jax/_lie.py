@@ -241,3 +241,9 @@ def times_hat_rows(R, ux, uy, uz):
     return out
 
 
+def rot_z(c, s):
+    """$R_z$ from $\\cos$ and $\\sin$ of the angle."""
+    zero, one = jnp.zeros_like(c), jnp.ones_like(c)
+    return jnp.stack(
+        [jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]), jnp.stack([zero, zero, one])]
+    )

@@ -43,7 +43,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .._core.problem import AbstractRobotModel, Segment
-from .._lie import times_hat, times_hat_rows, transpose_times
+from .._lie import rot_z, times_hat, times_hat_rows, transpose_times
 from .._load import Load
 from .concentric_tubes import (
     AbstractPrecurvature,
@@ -58,14 +58,6 @@ TorsionModel = Literal["full", "transmissional", "none"]
 
 def _f(x):
     return jnp.asarray(x, dtype=jnp.result_type(float))
-
-
-def _rot_z(c, s):
-    """$R_z$ from $\\cos$ and $\\sin$ of the angle."""
-    zero, one = jnp.zeros_like(c), jnp.ones_like(c)
-    return jnp.stack(
-        [jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]), jnp.stack([zero, zero, one])]
-    )
 
 
 class _Section(NamedTuple):
@@ -713,7 +705,7 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
 
     def pose(self, y):
         R_B = y[3:12].reshape(3, 3)
-        return y[:3], R_B @ _rot_z(y[12], y[12 + self.num_tubes])
+        return y[:3], R_B @ rot_z(y[12], y[12 + self.num_tubes])
 
     def with_torsion_model(self, torsion_model: TorsionModel) -> "ConcentricTubeRobot":
         """The same robot under another torsion model of 3.3."""
@@ -826,7 +818,7 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         alpha, beta = self.split_actuation(q)
         tau0, xy0 = unknowns[:n], unknowns[n:]
         a1 = alpha[0] - beta[0] * tau0[0]
-        R0 = self.base_rotation @ _rot_z(jnp.cos(a1), jnp.sin(a1))
+        R0 = self.base_rotation @ rot_z(jnp.cos(a1), jnp.sin(a1))
         theta0 = alpha - alpha[0] - (beta * tau0 - beta[0] * tau0[0])
         c0, s0 = jnp.cos(theta0), jnp.sin(theta0)
         if self.formulation == "curvature":

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._core.problem import AbstractRobotModel, Segment
+from .._lie import rot_z
 
 
 class PlanarTendonRobot(AbstractRobotModel):
@@ -40,7 +41,7 @@ class PlanarTendonRobot(AbstractRobotModel):
       and control.
 
     Actuation $q = (\\tau_1, \\dots, \\tau_n)$ in N·m. The pose is
-    $p = (x, y, 0)$, $R = R_z(\\theta)$; [`PlanarTendonRobot.planar_pose`][] gives
+    $p = (x, y, 0)$, $R = R_z(\\theta)$; `ctr_jax.sensing.pose_vector(p, R, "planar")` gives
     $(x, y, \\theta)$.
     """
 
@@ -147,15 +148,8 @@ class PlanarTendonRobot(AbstractRobotModel):
         return jnp.stack([m0 / self.bending_stiffness])
 
     def pose(self, y):
-        c, s = jnp.cos(y[2]), jnp.sin(y[2])
-        z, o = jnp.zeros_like(c), jnp.ones_like(c)
-        R = jnp.stack([jnp.stack([c, -s, z]), jnp.stack([s, c, z]), jnp.stack([z, z, o])])
-        return jnp.stack([y[0], y[1], z]), R
-
-    @staticmethod
-    def planar_pose(p, R):
-        """$(x, y, \\theta)$ of a pose of this model."""
-        return jnp.stack([p[0], p[1], jnp.arctan2(R[1, 0], R[0, 0])])
+        return (jnp.stack([y[0], y[1], jnp.zeros_like(y[0])]),
+                rot_z(jnp.cos(y[2]), jnp.sin(y[2])))
 
     def default_integrator(self):
         from .._core.integrate import FixedStep
