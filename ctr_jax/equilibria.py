@@ -113,6 +113,8 @@ def find_equilibria(
 
     **Returns:** [`Equilibria`][].
     """
+    if isinstance(load_steps, bool) or not isinstance(load_steps, int) or load_steps < 1:
+        raise ValueError(f"load_steps must be a positive integer, got {load_steps!r}")
     load = Load() if load is None else load
     q = jnp.asarray(q, dtype=jnp.result_type(float))
     if guesses is None:
@@ -148,8 +150,6 @@ def find_equilibria(
 def _continue_in_load(model, q, load, unknowns, integrator, newton, steps):
     """Roots at zero load followed to `load` in `steps` uniform steps of the load
     fraction (every root at once); returns the unknowns of those that stay converged."""
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        raise ValueError(f"load_steps must be a positive integer, got {steps!r}")
     alive = np.ones(unknowns.shape[0], bool)
     u = unknowns
     for k in range(1, steps + 1):
