@@ -81,6 +81,7 @@ from ._core.problem import AbstractRobotModel
 from ._core.shooting import Newton
 from ._core.solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON
 from ._load import Load
+from ._paths import cannot_write
 from ._workspace_cli import add_workspace_parser, cmd_workspace
 from ._workspace_sequences import SCHEMES, UnitSequence, grid
 
@@ -318,6 +319,16 @@ def _check_samples(samples) -> int:
 _RESULT_FIELDS = _FIELDS[2:]  # what a solve fills in
 
 
+# `solve_batch`'s smallest bucket (`min_bucket`) is a compiled program of its own, which
+# pays off only in long runs. Measured on one core, 1,000 cold random Table 5.1 samples:
+# the loaded model solved 3.4 s faster with buckets of 128, 32 and 8 than with 128 and
+# 32, and compiled 20 s longer (first call 103 s against 80 s); the free-space model
+# solved no faster (4.1 s both) and compiled 14 s longer. Runs of fewer samples than this
+# (the demo's 1,000) use two bucket sizes.
+_LONG_RUN = 6000
+_MIN_BUCKET_SHORT, _MIN_BUCKET_LONG = 32, 4
+
+
 class _Run:
     """The chunk loop: every chunk solved by [`ctr_jax.solve_batch`][] (which lets
     converged samples leave and retries only the hard ones), then written."""
@@ -327,6 +338,8 @@ class _Run:
         self.model, self.load, self.integrator, self.newton = model, load, integrator, newton
         self.devices = list(mesh.devices.flat)
         self.actuations, self.chunk = actuations, chunk
+        self.min_bucket = (_MIN_BUCKET_LONG if actuations.shape[0] >= _LONG_RUN
+                           else _MIN_BUCKET_SHORT)
         self.write, self.bar = write, bar
         self.solved = 0
 
@@ -338,7 +351,8 @@ class _Run:
     def dispatch(self, k) -> dict[str, np.ndarray]:
         _, _, q = self.chunk_actuations(k)
         sol = solve_batch(self.model, q, self.load, integrator=self.integrator,
-                          newton=self.newton, devices=self.devices)
+                          newton=self.newton, devices=self.devices,
+                          min_bucket=self.min_bucket)
         return {name: np.array(getattr(sol, name)) for name in _RESULT_FIELDS}
 
     def run(self, todo: list[int]) -> None:
@@ -465,6 +479,10 @@ def _prepare_folder(out: Path, settings: dict, resume: bool, base, robot_file) -
         raise ValueError(
             f"out = {str(out)!r}: cannot create the output folder ({e.strerror or e})"
         ) from None
+    for folder in (out, out / CHUNKS):  # before any solving, not at the first chunk
+        reason = cannot_write(folder)
+        if reason:
+            raise ValueError(f"out = {str(out)!r}: the folder {folder} {reason}")
     if manifest.exists():
         if not resume:
             raise ValueError(

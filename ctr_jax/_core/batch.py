@@ -333,6 +333,15 @@ class _Passes:
     def __init__(self, model, integrator, newton, mesh, sizes, pass_iterations, tol):
         self.model, self.integrator, self.newton, self.mesh = model, integrator, newton, mesh
         self.sizes, self.pass_iterations, self.tol = sizes, pass_iterations, tol
+        # The smallest bucket runs on one device: a pass over a few samples costs what its
+        # steps' fixed overheads cost, and split over several devices of one process it
+        # ran at half the speed (a 16-sample pass on 2 CPU devices: 21 ms against 10 ms
+        # on one), while the stragglers it serves pass after pass are latency-bound.
+        self.single = mesh if mesh.devices.size == 1 or len(sizes) == 1 else Mesh(
+            mesh.devices.flat[:1], (_BATCH,))
+
+    def _mesh_for(self, b):
+        return self.single if b == self.sizes[0] else self.mesh
 
     def run(self, q, load, start):
         """Newton on the problems `(q[i], load[i])` from `start[i]`; returns the final
@@ -356,7 +365,7 @@ class _Passes:
                     jax.tree.map(lambda a: jnp.asarray(a[idx]), load),
                     jax.tree.map(lambda a: jnp.asarray(a[idx]), state),
                     iterations=self.pass_iterations, tol=self.tol,
-                    max_backtracks=self.newton.max_backtracks, mesh=self.mesh,
+                    max_backtracks=self.newton.max_backtracks, mesh=self._mesh_for(b),
                 )
                 for field in dataclasses.fields(state):
                     getattr(state, field.name)[part] = np.asarray(getattr(out, field.name))[
