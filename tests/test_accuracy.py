@@ -151,3 +151,22 @@ def test_solver_order_and_forward_mode_solver():
     )
     rk4 = cj.RK4()
     assert accuracy.forward_mode_solver(rk4) is rk4
+
+
+def test_free_space_default_steps_meet_1um_on_table5_1():
+    """The free-space model's own step rule (fewer steps per radian than the loaded
+    model's) keeps Table 5.1 within 1 µm of 4× the steps on random configurations;
+    fails if the rule falls to 16 steps (1.55 µm at worst over 200 configurations;
+    20 steps: 0.64 µm, 25: 0.26 µm)."""
+    from ctr_jax import workspace
+
+    free = TABLE5_1.free_space()
+    steps = free.default_integrator().steps_per_segment
+    assert steps < TABLE5_1.default_integrator().steps_per_segment
+    q = np.asarray(workspace.draw_actuations(free, 12, scheme="random", seed=3))
+    tips = accuracy.sweep_tips(free, q, None, accuracy.TracedFixedStep(), [steps, 4 * steps])
+    (coarse, ok_coarse), (fine, ok_fine) = tips[steps], tips[4 * steps]
+    assert ok_coarse.all() and ok_fine.all()
+    err = np.linalg.norm(coarse - fine, axis=1)
+    assert err.max() <= 1e-6, f"{steps} steps: {err.max():.3g} m from {4 * steps}"
+    assert err.max() > 1e-9, "the check should see the integration error"

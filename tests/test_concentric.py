@@ -386,7 +386,9 @@ def test_loaded_search_finds_the_free_space_equilibria():
 
     robot = load_robot(ROBOTS / "table5_1.toml")
     q = jnp.array([0.0, np.radians(15.0), np.radians(-10.0), -0.38, -0.27, -0.12])
-    free = find_equilibria(robot.free_space(), q, num_guesses=32)
+    # The loaded model's step count for both, so the tips agree to rounding.
+    free = find_equilibria(robot.free_space(), q, num_guesses=32,
+                           integrator=robot.default_integrator())
     loaded = find_equilibria(robot, q, num_guesses=32)
     assert free.count == 5
     assert loaded.count == 5

@@ -60,6 +60,13 @@ def _f(x):
     return jnp.asarray(x, dtype=jnp.result_type(float))
 
 
+LOADED_STEPS_PER_RADIAN = 10.5
+"""Default RK4 steps per segment per radian of turning, loaded model (see
+`AbstractConcentricTubeRobot.default_integrator`)."""
+FREE_SPACE_STEPS_PER_RADIAN = 8.0
+"""The same for the free-space model."""
+
+
 class _Section(NamedTuple):
     """Per-tube data on one segment, each of shape (tubes,)."""
 
@@ -126,6 +133,7 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
     # All segments in one `lax.scan`: the vector fields read the segment's midpoint and
     # `jump` indexes breakpoints with jnp, never the segment index in Python.
     scan_segments: ClassVar[bool] = True
+    steps_per_radian: ClassVar[float] = LOADED_STEPS_PER_RADIAN
 
     # --- structure -------------------------------------------------------------------
 
@@ -499,23 +507,31 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
 
     def default_integrator(self):
         """RK4 with `steps_per_segment` steps, by default
-        $\\min(48, \\max(8, \\lceil 10.5\\,\\max_i \\kappa_i L_{c,i} \\rceil))$ with
-        $\\kappa_i L_{c,i}$ the largest turning angle of a tube's curved part (rad).
-        Calibrated on the built-in robots against RK4 at 256 steps
-        (`benchmarks/accuracy.py`, 64 random configurations each, with and without a
-        0.4 N tip force): ≤ 0.7 µm max tip error on every one (Table 5.1: 32 steps;
-        Tables 3.2 and 5.3: 13 and 8; a robot with 50 mm curved parts: 8)."""
+        $\\min(48, \\max(8, \\lceil c\\,\\max_i \\kappa_i L_{c,i} \\rceil))$ with
+        $\\kappa_i L_{c,i}$ the largest turning angle of a tube's curved part (rad) and
+        $c$ = 10.5 steps per radian for the loaded model, 8 for the free-space model
+        (no load, smaller errors). Calibrated on the built-in robots against RK4 at 256
+        (loaded) or 128 (free space) steps, `benchmarks/accuracy.py` and 200 random
+        configurations respectively: loaded, 64 random configurations with and without
+        a 0.4 N tip force, ≤ 0.7 µm max tip error on every robot (Table 5.1: 32 steps;
+        Tables 3.2 and 5.3: 13 and 8; a robot with 50 mm curved parts: 8); free space
+        ≤ 0.36 µm (Table 5.1: 25 steps, 24 gave 0.31 µm; Table 3.1: 23, 22 gave
+        0.09 µm; Table 3.2: 10, 8 gave 0.36 µm; Table 5.3: 8)."""
         from .._core.integrate import FixedStep
 
         steps = self.steps_per_segment
         if steps is None:
-            steps = default_steps(self.precurvatures, self.curved_length)
+            steps = default_steps(self.precurvatures, self.curved_length,
+                                  self.steps_per_radian)
         return FixedStep(steps_per_segment=steps)
 
 
-def default_steps(precurvatures, curved_length) -> int:
+def default_steps(precurvatures, curved_length,
+                  per_radian: float = LOADED_STEPS_PER_RADIAN) -> int:
     """The default RK4 steps per segment of a concentric-tube robot (see
-    `AbstractConcentricTubeRobot.default_integrator`); 32 when the geometry is traced."""
+    `AbstractConcentricTubeRobot.default_integrator`; `per_radian` is
+    `LOADED_STEPS_PER_RADIAN` or `FREE_SPACE_STEPS_PER_RADIAN`); 32 when the geometry is
+    traced."""
     try:
         lc = np.asarray(curved_length, dtype=float)
         turning = 0.0
@@ -525,7 +541,7 @@ def default_steps(precurvatures, curved_length) -> int:
             turning = max(turning, float(np.max(np.linalg.norm(u, axis=1))) * float(length))
     except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
         return 32
-    return int(min(48, max(8, math.ceil(10.5 * turning))))
+    return int(min(48, max(8, math.ceil(per_radian * turning))))
 
 
 def _bending_sum(EI, ux, uy, c, s, mx=0.0, my=0.0):
@@ -601,6 +617,7 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
     $\\psi_i = \\alpha_i$).
     """
 
+    steps_per_radian: ClassVar[float] = FREE_SPACE_STEPS_PER_RADIAN
     torsion_model: str = eqx.field(static=True, default="full")
 
     def __check_init__(self):
@@ -780,8 +797,13 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         return y[17 + n : 17 + 2 * n], y[17 + 2 * n : 17 + 3 * n]
 
     def free_space(self, torsion_model: TorsionModel = "full") -> ConcentricTubeRobot:
-        """The same robot under the free-space model (eqs. 3.19–3.25)."""
-        return ConcentricTubeRobot(*self._fields(), torsion_model)
+        """The same robot under the free-space model (eqs. 3.19–3.25), with the
+        free-space model's default step count (see `default_integrator`)."""
+        fields = list(self._fields())
+        if self.steps_per_segment is not None:
+            fields[-1] = default_steps(self.precurvatures, self.curved_length,
+                                       ConcentricTubeRobot.steps_per_radian)
+        return ConcentricTubeRobot(*fields, torsion_model)
 
     def unknowns_from_free_space(self, free_unknowns, q):
         """This model's unknowns at zero load for a root of the free-space model: the
@@ -1213,9 +1235,10 @@ def make_robot(
                   "straight_length", "curved_length")
     ]
     precurvatures = tuple(t.precurvature for t in tubes)
-    fields += [precurvatures, p0, R0, default_steps(precurvatures, fields[5])]
+    fields += [precurvatures, p0, R0]
     if model == "loaded":
-        return LoadedConcentricTubeRobot(*fields)
+        return LoadedConcentricTubeRobot(*fields, default_steps(precurvatures, fields[5]))
+    fields.append(default_steps(precurvatures, fields[5], ConcentricTubeRobot.steps_per_radian))
     torsion = {"free_space": "full", "transmissional_torsion": "transmissional",
                "bending_only": "none"}
     if model not in torsion:
