@@ -25,7 +25,7 @@ These functions use NumPy/SciPy (not JAX): they are references, not solvers.
 import math
 
 import numpy as np
-from scipy import optimize, special
+from scipy import integrate, optimize, special
 
 
 def two_tube_parameter(
@@ -76,6 +76,21 @@ def _gamma_of_s(s, gamma_L, a, length):
     return 2.0 * np.arcsin(np.clip(k * sn, -1.0, 1.0)), 2.0 * k * math.sqrt(a) * cn
 
 
+_NEAR_UNTWISTED = 1e-2  # |θ_L| below which two_tube_angle integrates eq. 3.29
+
+
+def _integrate_from_tip(theta_L: float, a: float, length: float, dense: bool = False):
+    """eq. 3.29 integrated from $s = L$ ($\\theta = \\theta_L$, $\\theta' = 0$) back to
+    0 (SciPy, rtol 1e-12)."""
+    return integrate.solve_ivp(lambda s, y: [y[1], a * math.sin(y[0])], (length, 0.0),
+                               [theta_L, 0.0], rtol=1e-12, atol=1e-15, dense_output=dense)
+
+
+def _theta_0_by_integration(theta_L: float, a: float, length: float) -> float:
+    """$\\theta(0)$ of eq. 3.29 integrated from the tip."""
+    return float(_integrate_from_tip(theta_L, a, length).y[0, -1])
+
+
 def two_tube_angle(s, theta_L: float, a: float, length: float):
     """$\\theta(s)$ and $\\theta'(s)$ (eq. 3.37) of the solution whose distal angle is
     `theta_L`.
@@ -86,8 +101,16 @@ def two_tube_angle(s, theta_L: float, a: float, length: float):
     - `theta_L`: $\\theta(L)$ (rad); `a`: eq. 3.28 (1/m²); `length`: $L$ (m).
 
     **Returns:** `(theta, dtheta)`, arrays like `s` (rad, rad/m); θ is continuous and
-    equals `theta_L` at $s = L$.
+    equals `theta_L` at $s = L$. Within 0.01 rad of $\\theta_L \\equiv 0$ (mod 2π) the
+    elliptic form loses its digits ($k^2 \\to 1$); there eq. 3.29 is integrated
+    numerically instead (SciPy, rtol 1e-12).
     """
+    near = _gamma_wrap(theta_L)
+    if abs(near) < _NEAR_UNTWISTED:
+        # k² = 1 − O(θ_L²): the elliptic functions lose every digit; integrate instead.
+        sol = _integrate_from_tip(near, a, length, dense=True)
+        y = sol.sol(np.asarray(s, dtype=float))
+        return y[0] + (float(theta_L) - near), y[1]
     gamma_L = _gamma_wrap(theta_L + math.pi)
     shift = gamma_L - theta_L  # π(1 + 2n)
     gamma, dgamma = _gamma_of_s(s, gamma_L, a, length)
@@ -106,28 +129,49 @@ def two_tube_residual(theta_L: float, theta_0: float, a: float, length: float) -
 def two_tube_solutions(theta_0: float, a: float, length: float, *, samples: int = 4001):
     """Every distal angle $\\theta_L$ with $\\theta(0) = \\theta_0$ (3.2.8).
 
+    Roots are sought as sign changes of $\\gamma(0) - \\gamma_0$ on a grid of
+    $\\gamma_L \\in [-\\pi + d, \\pi - d]$ ($d$ the grid spacing), each refined with
+    Brent's method. Near $\\gamma_L = \\pm\\pi$ (small $\\theta_L$, where the elliptic
+    parameter $k^2 \\to 1$ loses every digit) the residual is taken from eq. 3.29
+    integrated numerically instead, for $|\\theta_L| \\le d$: this is where the
+    untwisted solution $\\theta \\equiv 0$ of $\\theta_0 = 0$ and its neighbours for
+    small $\\theta_0$ ($\\theta_L \\approx \\theta_0 / \\cosh(L\\sqrt a)$) lie.
+
     **Arguments:** `theta_0` (rad), `a` (eq. 3.28, 1/m²), `length` $L$ (m);
-    `samples`: grid on $\\gamma_L \\in (-\\pi, \\pi)$ on which sign changes are sought
-    before each root is refined with Brent's method.
+    `samples`: grid points on $\\gamma_L$.
 
     **Returns:** a sorted NumPy array of the roots $\\theta_L \\in [0, 2\\pi)$ (rad).
     """
     gamma0 = _gamma_wrap(theta_0 + math.pi)
-    eps = 1e-9
-    grid = np.linspace(-math.pi + eps, math.pi - eps, samples)
+    d = 2 * math.pi / (samples - 1)
+    grid = np.linspace(-math.pi + d, math.pi - d, samples - 2)
 
     def f(gl):
         g, _ = _gamma_of_s(0.0, gl, a, length)
         return float(g) - gamma0
 
     values = np.array([f(g) for g in grid])
-    roots = []
-    for i in range(samples - 1):
+    roots = []  # as gamma_L
+    for i in range(grid.size - 1):
         fa, fb = values[i], values[i + 1]
         if fa == 0.0:
             roots.append(grid[i])
         elif fa * fb < 0.0:
             roots.append(optimize.brentq(f, grid[i], grid[i + 1], xtol=1e-14))
+    if values[-1] == 0.0:
+        roots.append(grid[-1])
+
+    # |theta_L| <= d by integration: theta(0) is odd and increasing in theta_L there.
+    theta_0_wrapped = _gamma_wrap(theta_0)
+
+    def h(theta_L):
+        return _theta_0_by_integration(theta_L, a, length) - theta_0_wrapped
+
+    lo, hi = h(-d), h(d)
+    if lo == 0.0 or hi == 0.0 or lo * hi < 0.0:
+        theta_L = -d if lo == 0.0 else d if hi == 0.0 else optimize.brentq(
+            h, -d, d, xtol=1e-15)
+        roots.append(theta_L + math.pi)
     theta = np.mod(np.asarray(roots) - math.pi, 2 * math.pi)
     theta = np.sort(theta)
     if len(theta) > 1:

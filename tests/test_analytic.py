@@ -66,6 +66,31 @@ def test_analytic_matches_numerical(theta_0):
     assert abs(theta[0] - theta_0) < 1e-12
 
 
+@pytest.mark.parametrize("theta_0", [0.0, 1e-6, -3e-4, 2 * math.pi])
+def test_small_base_angles_have_the_near_untwisted_root(theta_0):
+    """At θ0 = 0 (mod 2π) the untwisted θ ≡ 0 is a solution, and for small θ0 the root
+    near it is the linearised θ_L = θ0 / cosh(L√a) (θ'' = aθ, θ'(L) = 0); the grid on
+    γ_L missed both (the elliptic parameter k² rounds to 1 there)."""
+    roots = analytic.two_tube_solutions(theta_0, A, OVERLAP)
+    wrapped = math.remainder(theta_0, 2 * math.pi)
+    expected = wrapped / math.cosh(OVERLAP * math.sqrt(A)) % (2 * math.pi)
+    gap = np.abs(np.angle(np.exp(1j * (roots - expected))))
+    assert gap.min() < 1e-9 + 1e-3 * abs(wrapped), f"roots {roots}, expected {expected}"
+    # Above the bifurcation (L√a ≈ 1.90 ≥ π/2) θ0 = 0 has no other root: the two
+    # twisted branches exist only near θ0 = π.
+    assert len(roots) == 1
+    th, dth = analytic.two_tube_angle(np.array([0.0, OVERLAP]), roots[0], A, OVERLAP)
+    assert abs(math.remainder(th[0] - theta_0, 2 * math.pi)) < 1e-9 and abs(dth[1]) < 1e-12
+
+
+def test_the_near_untwisted_root_matches_the_numerical_model():
+    theta_0 = 0.05
+    (theta_L,) = analytic.two_tube_solutions(theta_0, A, OVERLAP)
+    sol = solve(ROBOT, _q(theta_0), Load(), integrator=FINE)
+    assert bool(sol.converged)
+    assert abs(_theta(sol)[1][-1] - theta_L) < 1e-8
+
+
 def test_single_solution_below_bifurcation():
     # L√a < π/2: only the trivial solution at θ0 = 180° (eq. 3.39).
     np.testing.assert_allclose(
