@@ -82,9 +82,11 @@ def cmd_sense(args) -> int:
     import numpy as np
 
     from . import sensing
-    from .cli import EXIT_NOT_CONVERGED, EXIT_OK, CliError, _load_model
+    from .cli import EXIT_NOT_CONVERGED, EXIT_OK, CliError, _check_writable, _load_model
     from .models.planar import PlanarTendonRobot
 
+    if args.out:
+        _check_writable(Path(args.out))
     model = _load_model(args.robot)
     kind = args.measurement or ("planar" if isinstance(model, PlanarTendonRobot)
                                 else "position")

@@ -57,8 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_actuation_options(solve)
     _add_load_options(solve)
     solve.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    solve.add_argument("--plot", metavar="FILE.png", help="draw the solved robot to a PNG")
-    solve.add_argument("--nodes", type=int, default=None,
+    solve.add_argument("--plot", metavar="FILE.png",
+                       help="draw the solved robot to FILE (.png, .pdf or .svg)")
+    solve.add_argument("--nodes", type=_positive_int, default=None,
                        help="RK4 steps per segment (default: the robot's own choice, "
                             "for <= 1 um at the tip)")
 
@@ -85,6 +86,17 @@ def build_parser() -> argparse.ArgumentParser:
     add_sense_parser(sub)
     add_track_parser(sub)
 
+    sub.add_parser("robots", help="list the built-in robots",
+                   description="List the robot files shipped with ctr-jax, one line each "
+                   "(name, type, what it is). Any command takes a name in place of a file.")
+    check = sub.add_parser(
+        "check", help="validate a robot file without solving",
+        description="Read ROBOT.toml, check every key and value, build its model and "
+        "print a one-line summary; nothing is solved. Exit status 2 for a malformed "
+        "file, with a message naming the key.")
+    _add_robot_argument(check)
+    check.add_argument("--json", action="store_true", help="print one JSON object")
+
     demo = sub.add_parser(
         "demo", help="workspace of the built-in Table 5.1 robot, with its plot",
         description="Sample the workspace of the built-in three-tube robot of the "
@@ -92,7 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
         "summary and workspace.png to DIR. About a minute on a laptop CPU.")
     demo.add_argument("--out", default="ctr-jax-demo", metavar="DIR",
                       help="output folder (default ./ctr-jax-demo)")
-    demo.add_argument("--samples", type=int, default=1000, help="sample count (default 1000)")
+    demo.add_argument("--samples", type=_positive_int, default=1000,
+                      help="sample count (default 1000)")
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
@@ -156,6 +169,8 @@ def cmd_solve(args) -> int:
     from . import FixedStep, ModelDefault, solve
     from .plot import plot_solution
 
+    if args.plot:
+        check_plot_path("--plot", args.plot)
     model = _load_model(args.robot)
     q = _actuation(model, args)
     load = _load(args)
@@ -173,7 +188,6 @@ def cmd_solve(args) -> int:
               "iterations); no shape is reported", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     if args.plot:
-        _check_writable(Path(args.plot))
         plot_solution(model, sol, args.plot)
         if not args.json:
             print(f"plot written to {args.plot}")
@@ -213,18 +227,112 @@ def _print_summary(out):
         print(f"tip position (m): [{p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}]")
 
 
-def _check_writable(path: Path):
+PLOT_FORMATS = ("png", "pdf", "svg")
+"""File types `--plot` writes (matplotlib's, by the file name's extension)."""
+
+
+def writable_folder(folder: Path, what: str = "output folder") -> None:
+    """Raise [`CliError`][] unless a file can be created in `folder`."""
+    from ._paths import cannot_write
+
+    reason = cannot_write(folder)
+    if reason:
+        raise CliError(f"{folder}: the {what} {reason}")
+
+
+def _check_writable(path: Path) -> None:
+    """`path` can be written: its folder exists and is writable, and it is not a folder."""
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise CliError(f"{path}: folder {folder} does not exist")
+    if path.is_dir():
+        raise CliError(f"{path}: a folder, not a file name")
+    writable_folder(folder, "folder")
+
+
+def check_plot_path(option: str, path: str) -> Path:
+    """Check a plot file name before any solving: a supported extension (the file is
+    written under exactly this name) and a writable folder."""
+    p = Path(path)
+    suffix = p.suffix.lower().lstrip(".")
+    if suffix not in PLOT_FORMATS:
+        kinds = ", ".join(f".{k}" for k in PLOT_FORMATS)
+        found = f"extension .{suffix}" if suffix else "no extension"
+        raise CliError(f"{option} {path}: {found}; give a file name ending in {kinds}")
+    _check_writable(p)
+    return p
+
+
+def _positive_int(text: str) -> int:
+    """argparse type: an integer ≥ 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: must be a positive integer")
+    return value
+
+
+def builtin_robot_lines() -> list[str]:
+    """`name  type  first sentence of the file's leading comment`, per built-in robot
+    (read from the files: no model is built)."""
+    import tomllib
+
+    folder = Path(__file__).parent / "robots"  # io.BUILTIN_DIR, without importing JAX
+    lines = []
+    for path in sorted(folder.glob("*.toml")):
+        name, text = path.stem, path.read_text(encoding="utf-8")
+        data = tomllib.loads(text)
+        kind = data.get("type", "?") + (f" ({data['model']})" if "model" in data else "")
+        comment = []
+        for line in text.splitlines():
+            if not line.startswith("#") or not line.lstrip("#").strip():
+                break  # the first paragraph of the leading comment
+            comment.append(line.lstrip("#").strip())
+        about = " ".join(comment)
+        for stop in (" (", ". ", "; "):
+            about = about.split(stop)[0]
+        about = about.rstrip(".:")
+        if len(about) > 90:
+            about = about[:89].rsplit(" ", 1)[0] + "…"
+        lines.append(f"{name:18s} {kind:30s} {about}")
+    return lines
+
+
+def cmd_robots(args) -> int:
+    del args
+    print("\n".join(builtin_robot_lines()))
+    return EXIT_OK
+
+
+def cmd_check(args) -> int:
+    model = _load_model(args.robot)
+    summary = {
+        "robot": str(args.robot),
+        "model": type(model).__name__,
+        "actuators": model.num_actuators,
+        "unknowns": model.num_unknowns,
+        "states": model.num_states,
+    }
+    integrator = model.default_integrator() if hasattr(model, "default_integrator") else None
+    steps = getattr(integrator, "steps_per_segment", None)
+    if steps is not None:
+        solver = type(getattr(integrator, "solver", None)).__name__
+        summary["default_integrator"] = f"{steps} {solver} steps per segment"
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        extra = f", {summary['default_integrator']}" if steps is not None else ""
+        print(f"{args.robot}: valid ({summary['model']}, {summary['actuators']} "
+              f"actuators, {summary['unknowns']} unknowns{extra})")
+    return EXIT_OK
 
 
 def cmd_demo(args) -> int:
     from .io import resolve_robot_path
     from .workspace import PLOT, run_demo
 
-    if args.samples <= 0:
-        raise CliError(f"--samples {args.samples}: must be positive")
     try:
         result = run_demo(args.out, robot_file=str(resolve_robot_path("table5_1")),
                           samples=args.samples, quiet=args.quiet)
@@ -245,8 +353,12 @@ def main(argv=None) -> int:
         return EXIT_BAD_INPUT
     from ._schema import RobotFileError
 
+    if args.command == "robots":  # no JAX
+        return cmd_robots(args)
     _configure_jax()
     try:
+        if args.command == "check":
+            return cmd_check(args)
         if args.command == "solve":
             return cmd_solve(args)
         if args.command == "demo":

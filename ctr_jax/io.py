@@ -54,7 +54,15 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     """Parse a TOML file, turning every problem into a one-line [`RobotFileError`][]."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        line = path.read_bytes()[: e.start].count(b"\n") + 1
+        raise RobotFileError(
+            f"{path}: not a text file in UTF-8 (byte 0x{e.object[e.start]:02x} on line "
+            f"{line}); TOML files are UTF-8"
+        ) from None
+    except IsADirectoryError:
+        raise RobotFileError(f"{path}: a folder, not a robot file") from None
     except FileNotFoundError:
         raise RobotFileError(
             f"{path}: no such file (built-in robots: {', '.join(builtin_robots())})"

@@ -1,6 +1,7 @@
 """The command line: JSON output against the elastica, exit codes, clean errors."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -84,7 +85,10 @@ def test_demo_writes_its_plot(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "demo"), "--samples", "48", "--quiet"]) == 0
     assert (tmp_path / "demo" / "workspace.png").stat().st_size > 10_000
     assert "Table 5.1" in capsys.readouterr().out
-    assert main(["demo", "--out", str(tmp_path / "demo2"), "--samples", "0"]) == 2
+    with pytest.raises(SystemExit) as exit_info:  # argparse's own error
+        main(["demo", "--out", str(tmp_path / "demo2"), "--samples", "0"])
+    assert exit_info.value.code == 2
+    assert "--samples: 0: must be a positive integer" in capsys.readouterr().err
 
 
 def test_jacobian_command_prints_matrices(capsys):
@@ -148,3 +152,107 @@ def test_help_does_not_import_jax():
             "import ctr_jax.sensing\n"
             "assert callable(ctr_jax.jacobians) and ctr_jax.jacobians.__name__ == 'jacobians'\n")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def _corpus(tmp):
+    """Malformed command lines, each with a phrase its one-line message must hold. None
+    of them may reach a solve (they all end before anything is compiled)."""
+    (tmp / "latin1.toml").write_bytes(b'type = "rod"\n# caf\xe9\n')
+    (tmp / "garbage.toml").write_bytes(bytes(range(200, 256)) * 4)
+    (tmp / "afile").write_text("x")
+    m = tmp / "m.csv"
+    m.write_text("x,y,theta,q1,q2\n0.1,0.1,0.1,0,0\n")
+    return [
+        (["solve", str(tmp / "latin1.toml")], "not a text file in UTF-8 (byte 0xe9 on line 2)"),
+        (["solve", str(tmp / "garbage.toml")], "not a text file in UTF-8"),
+        (["solve", str(tmp)], "a folder, not a robot file"),
+        (["solve", str(tmp / "missing.toml")], "no such file"),
+        (["solve", ROBOT, "--nodes", "0"], "--nodes: 0: must be a positive integer"),
+        (["solve", ROBOT, "--nodes", "-5"], "--nodes: -5: must be a positive integer"),
+        (["solve", ROBOT, "--nodes", "many"], "'many' is not an integer"),
+        (["solve", ROBOT, "--plot", str(tmp / "plot.txt")], "extension .txt"),
+        (["solve", ROBOT, "--plot", str(tmp / "plotfile")], "no extension"),
+        (["solve", ROBOT, "--plot", str(tmp / "nodir" / "p.png")], "does not exist"),
+        (["solve", ROBOT, "--plot", str(tmp / "afile" / "p.png")], "does not exist"),
+        (["solve", ROBOT, "--tension", "1"], "has no such actuation"),
+        (["demo", "--samples", "-3", "--out", str(tmp / "d")], "must be a positive integer"),
+        (["workspace", ROBOT, "-n", "10", "--out", str(tmp / "afile")],
+         "cannot create the output folder"),
+        (["workspace", ROBOT, "-n", "0", "--out", str(tmp / "w")], "must be a positive"),
+        (["sense", "planar_prototype", "--measurements", str(m), "--out",
+          str(tmp / "nodir" / "e.csv")], "does not exist"),
+        (["sense", "planar_prototype", "--measurements", str(tmp / "none.csv")], "none.csv"),
+        (["track", "table5_1", "--out", str(tmp / "afile"), "--trajectory", "v_trace"],
+         "cannot create the output folder"),
+    ]
+
+
+def test_malformed_inputs_end_in_one_line_and_status_2(tmp_path, capsys):
+    corpus = _corpus(tmp_path)
+    for argv, phrase in corpus:
+        try:
+            code = main(argv)
+        except SystemExit as e:  # argparse's errors
+            code = e.code
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2, f"{argv}: exit status {code}"
+        assert err and "Traceback" not in "\n".join(err), f"{argv}: {err}"
+        assert phrase in err[-1], f"{argv}: {err[-1]!r} lacks {phrase!r}"
+        assert err[-1].startswith("ctr-jax"), f"{argv}: {err[-1]!r}"
+
+
+def test_read_only_workspace_folder_is_refused_before_solving(tmp_path, monkeypatch):
+    """A folder no file can be created in is refused before any solve, with resume or
+    not (it was found only when the first chunk was written). The check is a real
+    write (a permission check alone passes for root), simulated here."""
+    from ctr_jax import _paths
+
+    out = tmp_path / "run"
+    out.mkdir()
+    real = _paths.cannot_write
+    monkeypatch.setattr(_paths, "cannot_write", lambda f: (
+        "cannot be written (Read-only file system)" if f == out else real(f)))
+    import ctr_jax.workspace as ws
+
+    monkeypatch.setattr(ws, "cannot_write", _paths.cannot_write)
+    monkeypatch.setattr(ws, "solve_batch", lambda *a, **k: pytest.fail("solved first"))
+    assert main(["workspace", ROBOT, "-n", "4", "--out", str(out), "--resume"]) == 2
+
+
+def test_cannot_write_sees_a_real_failure(tmp_path):
+    from ctr_jax._paths import cannot_write
+
+    assert cannot_write(tmp_path) is None
+    assert cannot_write(tmp_path / "none") == "does not exist"
+    (tmp_path / "f").write_text("")
+    assert cannot_write(tmp_path / "f") == "is a file, not a folder"
+    if os.geteuid() != 0:  # root writes in a read-only folder
+        ro = tmp_path / "ro"
+        ro.mkdir(mode=0o555)
+        assert cannot_write(ro).startswith("cannot be written")
+
+
+def test_robots_lists_every_builtin_without_jax():
+    proc = subprocess.run(
+        [sys.executable, "-c", "import sys; from ctr_jax.cli import main; main(['robots']);"
+         " print('jax' in sys.modules)"], capture_output=True, text=True, timeout=120)
+    lines = proc.stdout.strip().splitlines()
+    from ctr_jax.io import builtin_robots
+
+    assert [line.split()[0] for line in lines[:-1]] == builtin_robots()
+    assert "table5_1" in proc.stdout and "Dissertation Table 5.1" in proc.stdout
+    assert lines[-1] == "False", "listing the robots imported JAX"
+
+
+def test_check_validates_without_solving(tmp_path, capsys, monkeypatch):
+    from ctr_jax._core import solve as solve_module
+
+    monkeypatch.setattr(solve_module, "_solve", lambda *a, **k: pytest.fail("solved"))
+    assert main(["check", "table5_1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["model"] == "LoadedConcentricTubeRobot" and out["actuators"] == 6
+    assert out["default_integrator"] == "32 RK4 steps per segment"
+    bad = tmp_path / "bad.toml"
+    bad.write_text('type = "rod"\n[rod]\nlength = -1.0\n')
+    assert main(["check", str(bad)]) == 2
+    assert "length = -1.0: must be positive" in capsys.readouterr().err
