@@ -490,6 +490,15 @@ def solve_batch(
         )
     if not np.all(np.isfinite(q)):
         raise ValueError("q: every actuation must be finite")
+    if nq and q.shape[0]:
+        ok = np.asarray(jax.vmap(model.is_admissible)(jnp.asarray(q)))
+        if not ok.all():
+            row = int(np.flatnonzero(~ok)[0])
+            try:
+                model.check_actuation(q[row])
+            except ValueError as e:
+                raise ValueError(f"q[{row}]: {e}") from None
+            raise ValueError(f"q[{row}] = {q[row].tolist()}: not an admissible actuation")
     for name, value in (("pass_iterations", pass_iterations), ("max_bucket", max_bucket),
                         ("min_bucket", min_bucket)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:

@@ -1,8 +1,11 @@
 """The public entry point of the core: `solve`."""
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .._load import Load
@@ -67,7 +70,54 @@ DEFAULT_INTEGRATOR = ModelDefault()
 DEFAULT_NEWTON = Newton()
 
 
-@eqx.filter_jit
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def check_inputs(model: AbstractRobotModel, q=None, load=None, guess=None) -> None:
+    """The checks every public entry point makes before solving: raise `ValueError`
+    (or `TypeError` for a load that is not a [`Load`][]) naming the value, with the
+    command line's messages.
+
+    Shapes are checked always (they are known under `jit` and `vmap`); values —
+    admissibility of `q` (`model.check_actuation`: tube order, β ≤ 0, tensions ≥ 0, …)
+    and finiteness of the load and the guess — only where they are concrete (traced
+    values are left to the solver, which reports `converged = False`)."""
+    nq = model.num_actuators
+    name = type(model).__name__
+    if load is not None and not isinstance(load, Load):
+        raise TypeError(
+            f"load must be a ctr_jax.Load (e.g. Load(tip_force=(0.0, 0.0, -0.1))), got a "
+            f"{type(load).__name__}"
+        )
+    if q is not None:
+        shape = tuple(jnp.shape(q))
+        if nq == 0 and shape not in ((), (0,)):
+            raise ValueError(f"a {name} has no actuators: leave q out (got shape {shape})")
+        if nq and shape != (nq,):
+            raise ValueError(
+                f"q must have shape ({nq},), one value per actuator of the {name}; got "
+                f"shape {shape} (nothing is broadcast)"
+            )
+        if nq and _is_concrete(q):
+            model.check_actuation(q)
+    if load is not None and not all(
+        not _is_concrete(x) or np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(load)
+    ):
+        for field in dataclasses.fields(load):
+            value = getattr(load, field.name)
+            if _is_concrete(value) and not np.all(np.isfinite(np.asarray(value))):
+                raise ValueError(
+                    f"load.{field.name} = {np.asarray(value).tolist()}: must be finite"
+                )
+    if guess is not None:
+        nu = model.num_unknowns
+        if tuple(jnp.shape(guess)) != (nu,):
+            raise ValueError(f"guess must have shape ({nu},), got {tuple(jnp.shape(guess))}")
+        if _is_concrete(guess) and not np.all(np.isfinite(np.asarray(guess))):
+            raise ValueError(f"guess = {np.asarray(guess).tolist()}: must be finite")
+
+
 def solve(
     model: AbstractRobotModel,
     q: Float[Array, " actuation"] | None = None,
@@ -78,6 +128,7 @@ def solve(
     newton: Newton = DEFAULT_NEWTON,
     throw: bool = False,
     dense: bool = True,
+    check: bool = True,
 ) -> Solution:
     """Solve the static boundary-value problem of `model` by shooting.
 
@@ -96,11 +147,25 @@ def solve(
     - `dense`: return the solution at every integration node (default) or, with
       `False`, at the base and the tip only: no integration beyond the shooting
       iterations themselves, for real-time loops that need the tip (static).
+    - `check`: check the inputs first ([`check_inputs`][]: shapes, admissibility of a
+      concrete `q`, a finite load); `False` skips the checks (0.1–0.2 ms per call)
+      for inner loops whose inputs are known good.
 
     **Returns:** a [`Solution`][]. Derivatives of its fields with respect to the
     model's parameters, `q` and `load` are exact derivatives of the discretised
     solution, by the implicit function theorem at the root.
+
+    Raises `ValueError` (`TypeError` for a load that is not a [`Load`][]) for a `q` of
+    the wrong shape or an inadmissible concrete one, a non-finite load or guess.
     """
+    if check:
+        check_inputs(model, q, load, guess)
+    return _solve(model, q, load, guess=guess, integrator=integrator, newton=newton,
+                  throw=throw, dense=dense)
+
+
+@eqx.filter_jit
+def _solve(model, q, load, *, guess, integrator, newton, throw, dense) -> Solution:
     if q is None:
         q = model.default_actuation()
     if load is None:

@@ -213,7 +213,8 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         if not np.all(np.isfinite(q)):
             raise ValueError(f"actuation must be finite, got {q.tolist()}")
         beta = [float(b) for b in q[n:]]
-        lengths = np.asarray(self.lengths).tolist()
+        # In NumPy: a jnp sum here cost ~0.2 ms per call of every checked solve.
+        lengths = (np.asarray(self.straight_length) + np.asarray(self.curved_length)).tolist()
         tol = 1e-12
         for i in range(n):
             if beta[i] > tol:

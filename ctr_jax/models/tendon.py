@@ -595,6 +595,10 @@ class TendonRobot(AbstractRobotModel):
                     ">= 0)"
                 )
 
+    def is_admissible(self, q):
+        """Every tension $\\ge 0$ (traceable; the rule of `check_actuation`)."""
+        return jnp.all(q >= 0.0)
+
     def actuation_from_options(self, *, alpha=None, beta=None, tension=None):
         for name, value in (("alpha", alpha), ("beta", beta)):
             if value is not None:
