@@ -67,6 +67,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -121,6 +122,8 @@ class WorkspaceResult:
       `tip_position` where converged; where not, only a place to mark the failure).
     - `base_position` (3,): the robot's base (the pose at $s = 0$).
     - `out`: the output folder, or `None`.
+    - `expected_samples`: the run's sample count N (`None`: not known). A result read
+      from a partial or damaged run holds fewer: see `complete` and `missing_ranges`.
     """
 
     index: np.ndarray
@@ -133,10 +136,31 @@ class WorkspaceResult:
     last_iterate_tip_position: np.ndarray
     base_position: np.ndarray
     out: Path | None = None
+    expected_samples: int | None = None
 
     @property
     def num_samples(self) -> int:
         return int(self.index.shape[0])
+
+    @property
+    def complete(self) -> bool:
+        """Every sample of the run is here (True when the run's size is not known)."""
+        return self.expected_samples is None or self.num_samples == self.expected_samples
+
+    def missing_ranges(self) -> list[tuple[int, int]]:
+        """The sample numbers absent from this result, as `(start, stop)` ranges."""
+        if self.expected_samples is None:
+            return []
+        present = np.zeros(self.expected_samples, bool)
+        present[self.index] = True
+        ranges, start = [], None
+        for i, ok in enumerate(present.tolist() + [True]):
+            if not ok and start is None:
+                start = i
+            elif ok and start is not None:
+                ranges.append((start, i))
+                start = None
+        return ranges
 
     @property
     def failure_rate(self) -> float:
@@ -169,7 +193,8 @@ class WorkspaceResult:
         return out
 
 
-def _concatenate(parts: list[dict[str, np.ndarray]], base, num_actuators, out):
+def _concatenate(parts: list[dict[str, np.ndarray]], base, num_actuators, out,
+                 expected=None):
     if parts:
         data = {k: np.concatenate([p[k] for p in parts]) for k in _FIELDS}
     else:
@@ -183,7 +208,8 @@ def _concatenate(parts: list[dict[str, np.ndarray]], base, num_actuators, out):
             "iterations": np.zeros(0, np.int64),
             "last_iterate_tip_position": np.zeros((0, 3)),
         }
-    return WorkspaceResult(**data, base_position=np.asarray(base), out=out)
+    return WorkspaceResult(**data, base_position=np.asarray(base), out=out,
+                           expected_samples=expected)
 
 
 # --- drawing the samples -----------------------------------------------------------------
@@ -550,7 +576,11 @@ def load_workspace(out) -> WorkspaceResult:
 
     - `out`: the output folder of [`sample`][] or `ctr-jax workspace`.
 
-    **Returns:** a [`WorkspaceResult`][] with the samples of every finished chunk.
+    **Returns:** a [`WorkspaceResult`][] with the samples of every finished chunk. When
+    some are missing (an interrupted run) or damaged (unreadable, or not the samples
+    the chunk should hold), it says so: a `UserWarning` naming the chunks, and the
+    result's `complete` is False and `missing_ranges()` lists the absent samples
+    (`ctr-jax workspace ... --resume` solves them again).
     """
     out = Path(out)
     try:
@@ -559,17 +589,32 @@ def load_workspace(out) -> WorkspaceResult:
         raise ValueError(f"{out}: no {MANIFEST}; not a workspace run") from None
     settings = manifest["settings"]
     chunk, num = settings["chunk_size"], settings["samples"]
-    parts = []
+    parts, absent, damaged = [], [], []
     for k in range(math.ceil(num / chunk)):
         expected = np.arange(k * chunk, min((k + 1) * chunk, num))
         data = _read_chunk(out, k, expected)
         if data is not None:
             parts.append(data)
+        else:
+            (damaged if _chunk_path(out, k).exists() else absent).append(k)
     base = manifest.get("base_position", [0.0, 0.0, 0.0])
     summary_path = out / SUMMARY
     if summary_path.exists():
         base = json.loads(summary_path.read_text()).get("base_position", base)
-    return _concatenate(parts, base, settings["robot"]["num_actuators"], out)
+    result = _concatenate(parts, base, settings["robot"]["num_actuators"], out, num)
+    if absent or damaged:
+        what = [f"{len(ks)} {kind} ({_chunk_list(ks)})"
+                for kind, ks in (("missing", absent), ("damaged", damaged)) if ks]
+        warnings.warn(
+            f"{out}: {num - result.num_samples:,} of {num:,} samples are not in the "
+            f"result; chunks {' and '.join(what)}; run the same workspace command "
+            "with --resume to solve them", UserWarning, stacklevel=2)
+    return result
+
+
+def _chunk_list(ks: list[int], shown: int = 6) -> str:
+    text = ", ".join(str(k) for k in ks[:shown])
+    return text + (f", … ({len(ks) - shown} more)" if len(ks) > shown else "")
 
 
 # --- progress -----------------------------------------------------------------------------
@@ -773,7 +818,7 @@ def sample(
     solved = loop.solved
 
     result = _concatenate([parts[k] for k in sorted(parts)], base, model.num_actuators,
-                          out_path)
+                          out_path, num)
     if writer:
         summary = result.summary()
         summary["this_run"] = {

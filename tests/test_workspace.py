@@ -12,9 +12,11 @@ import io
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
+import warnings
 from pathlib import Path
 
 import jax
@@ -248,6 +250,18 @@ def test_killed_and_resumed_run_equals_uninterrupted(tmp_path, monkeypatch):
     monkeypatch.setattr(workspace, "_on_chunk_written", lambda k: None)
     assert len(list((out / "chunks").glob("chunk-*.npz"))) == 2
     assert not (out / "summary.json").exists()
+    # Reading the partial run returns what it has and says so.
+    with pytest.warns(UserWarning, match=r"samples are not in the result; chunks 3 "
+                      r"missing \(2, 3, 4\); run the same workspace command with --resume"):
+        partial = workspace.load_workspace(out)
+    assert not partial.complete and partial.num_samples == 2 * CHUNK
+    assert partial.missing_ranges() == [(2 * CHUNK, n)]
+    damaged = tmp_path / "damaged"
+    shutil.copytree(out, damaged)
+    (damaged / "chunks" / "chunk-000001.npz").write_bytes(b"not a chunk")
+    with pytest.warns(UserWarning, match=r"3 missing \(2, 3, 4\) and 1 damaged \(1\)"):
+        partial = workspace.load_workspace(damaged)
+    assert partial.missing_ranges() == [(CHUNK, n)]
     # A kill in the middle of a write leaves a temporary file behind.
     (out / "chunks" / ".chunk-000002.npz.tmp-99999").write_bytes(b"half a file")
 
@@ -262,7 +276,11 @@ def test_killed_and_resumed_run_equals_uninterrupted(tmp_path, monkeypatch):
     resumed = run(model, n, out=out, seed=11, resume=True)
     assert solved == [2, 3, 4], "finished chunks are not solved again"
     assert_same(resumed, reference, "resumed run")
-    assert_same(workspace.load_workspace(out), reference, "resumed folder")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a complete run reads back without a warning
+        whole = workspace.load_workspace(out)
+    assert whole.complete and whole.missing_ranges() == []
+    assert_same(whole, reference, "resumed folder")
     assert not list(out.rglob("*.tmp-*")), "leftover temporary files are removed"
 
     # A lost chunk file is redone, and only it.
