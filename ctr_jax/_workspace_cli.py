@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from ._workspace_sequences import SCHEMES
+from ._workspace_sequences import SCHEMES, grid_points_per_axis
 
 
 def add_workspace_parser(subparsers) -> None:
@@ -85,6 +85,13 @@ def cmd_workspace(args) -> int:
               "run the same command with --resume to finish", file=sys.stderr)
         return 130
     summary = json.loads((Path(args.out) / SUMMARY).read_text())
+    if args.scheme == "grid" and summary["samples"] != args.samples:
+        n = model.num_actuators
+        per_axis = grid_points_per_axis(args.samples, n)
+        print(f"grid: {summary['samples']:,} samples, not {args.samples:,}: the largest "
+              f"full grid of at most {args.samples:,} points over {n} actuators has "
+              f"{per_axis} per actuator ({per_axis ** n:,}), of which only the admissible "
+              f"are kept; {(per_axis + 1) ** n:,} give {per_axis + 1} per actuator")
     run = summary["this_run"]
     print(f"samples: {summary['samples']:,}  converged: {summary['converged']:,}  "
           f"failed: {summary['failed']:,} ({100 * summary['failure_rate']:.2f} %)")

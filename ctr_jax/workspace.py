@@ -551,22 +551,43 @@ def _check_manifest(path: Path, old: dict, settings: dict) -> None:
             f"{path}: format_version {old.get('format_version')!r}, this version "
             f"writes {FORMAT_VERSION}; start a new folder"
         )
-    stored = old.get("settings", {})
-    keys = set(stored) | set(settings)
-    diff = sorted(k for k in keys if stored.get(k) != settings.get(k))
+    diff = _differences(old.get("settings", {}), settings)
     if diff:
-        details = "; ".join(
-            f"{k}: stored {_short(stored.get(k))}, now {_short(settings.get(k))}"
-            for k in diff
-        )
+        shown = "; ".join(f"{key}: stored {_short(a)}, now {_short(b)}"
+                          for key, a, b in diff[:4])
+        more = f"; and {len(diff) - 4} more" if len(diff) > 4 else ""
         raise ValueError(
-            f"{path}: cannot resume: the run was started with other settings ({details})"
+            f"{path}: cannot resume: the run was started with other settings "
+            f"({shown}{more})"
         )
+
+
+# Recorded in the manifest, but not a difference: bounds given equal to the robot's own
+# are the same run.
+_NOT_COMPARED = frozenset({"bounds.given"})
+
+
+def _differences(stored, now, prefix="") -> list[tuple[str, Any, Any]]:
+    """The leaves in which two settings trees differ, as (dotted path, stored, now)."""
+    if isinstance(stored, dict) and isinstance(now, dict):
+        out = []
+        for key in sorted(set(stored) | set(now)):
+            path = f"{prefix}{key}"
+            if path in _NOT_COMPARED:
+                continue
+            out += _differences(stored.get(key), now.get(key), path + ".")
+        return out
+    if isinstance(stored, list) and isinstance(now, list) and len(stored) == len(now):
+        out = []
+        for i, (a, b) in enumerate(zip(stored, now)):
+            out += _differences(a, b, f"{prefix[:-1]}[{i}].")
+        return out
+    return [] if stored == now else [(prefix[:-1], stored, now)]
 
 
 def _short(value) -> str:
     text = json.dumps(value, sort_keys=True)
-    return text if len(text) <= 80 else text[:77] + "..."
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def load_workspace(out) -> WorkspaceResult:
@@ -952,9 +973,18 @@ def run_demo(out_dir="ctr-jax-demo", *, robot_file=None, samples: int | None = N
             model = free_space()
         title = f"{Path(robot_file).stem} ({type(model).__name__})"
     out = Path(out_dir)
-    result = sample(model, samples or default_samples, scheme="sobol", load=load,
-                    chunk_size=500, out=out, resume=resume, quiet=quiet, plot=False,
-                    robot_file=robot_file)
+    try:
+        result = sample(model, samples or default_samples, scheme="sobol", load=load,
+                        chunk_size=500, out=out, resume=resume, quiet=quiet, plot=False,
+                        robot_file=robot_file)
+    except ValueError as e:
+        if "cannot resume" not in str(e):
+            raise
+        raise ValueError(
+            f"{out} holds another demo run, which this one cannot finish: "
+            f"{str(e).split('other settings ', 1)[-1]}; choose another folder (--out) or "
+            "delete this one"
+        ) from None
     plot_workspace(result, out / PLOT, title=title)
     return result
 

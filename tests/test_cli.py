@@ -85,6 +85,11 @@ def test_demo_writes_its_plot(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "demo"), "--samples", "48", "--quiet"]) == 0
     assert (tmp_path / "demo" / "workspace.png").stat().st_size > 10_000
     assert "Table 5.1" in capsys.readouterr().out
+    # Another demo into the same folder: no solving, a message that says what to do.
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--samples", "32", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "holds another demo run" in err and "samples: stored 48, now 32" in err
+    assert "choose another folder (--out) or delete this one" in err
     with pytest.raises(SystemExit) as exit_info:  # argparse's own error
         main(["demo", "--out", str(tmp_path / "demo2"), "--samples", "0"])
     assert exit_info.value.code == 2
@@ -256,3 +261,12 @@ def test_check_validates_without_solving(tmp_path, capsys, monkeypatch):
     bad.write_text('type = "rod"\n[rod]\nlength = -1.0\n')
     assert main(["check", str(bad)]) == 2
     assert "length = -1.0: must be positive" in capsys.readouterr().err
+
+
+def test_grid_says_how_many_samples_it_has(tmp_path, capsys):
+    code = main(["workspace", "planar_prototype", "--scheme", "grid", "--samples", "7",
+                 "--out", str(tmp_path / "g"), "--quiet", "--no-plot"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "grid: 4 samples, not 7" in out and "2 per actuator (4)" in out
+    assert "9 give 3 per actuator" in out

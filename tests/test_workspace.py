@@ -307,8 +307,14 @@ def test_resume_checks_the_manifest(tmp_path):
         run(model, CHUNK, out=out, seed=2, resume=True)
     with pytest.raises(ValueError, match="samples"):
         run(model, 2 * CHUNK, out=out, seed=1, resume=True)
-    with pytest.raises(ValueError, match="robot"):
+    # The message names each differing leaf (the robot's bounds here, then its hash).
+    with pytest.raises(ValueError, match=r"bounds\.lower\[0\]: stored -0\.2, now -0\.1; .*"
+                       r"and 1 more\)"):
         run(moment_rod(max_moment=0.1), CHUNK, out=out, seed=1, resume=True)
+    # Bounds given equal to the robot's own are the same run.
+    lo, hi, _ = workspace.resolve_bounds(model)
+    again = run(model, CHUNK, out=out, seed=1, resume=True, bounds=(lo, hi), plot=False)
+    assert again.complete and again.num_samples == CHUNK
 
 
 # --- failures -----------------------------------------------------------------------------
