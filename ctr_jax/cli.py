@@ -161,6 +161,7 @@ def solution_json(model, sol) -> dict:
         out["backbone"] = {
             "s": np.asarray(sol.s).tolist(),
             "position": np.asarray(sol.position).tolist(),
+            "rotation": np.asarray(sol.rotation).tolist(),
         }
     return out
 
@@ -203,20 +204,42 @@ def cmd_jacobian(args) -> int:
     q = _actuation(model, args)
     result = jacobians(model, q, _load(args), method=args.method, along=args.along)
     out = jacobian_json(result)
+    labels = model.actuator_labels()
+    out["units"] = {
+        "twist_rows": list(TWIST_ROWS),
+        "wrench_columns": list(WRENCH_COLUMNS),
+        "actuators": [{"name": n, "unit": u} for n, u in labels],
+        "jacobian": "column j: m and rad of tip twist per unit of actuator j (per rad "
+                    "for an angle, whatever the command line's degrees)",
+        "compliance": "m and rad of tip twist per N and per N*m of tip wrench",
+    }
     if args.json:
         print(json.dumps(out))
     elif out["converged"]:
         np.set_printoptions(precision=5, suppress=False, linewidth=120)
         print(f"converged (scaled residual {out['residual_norm']:.3g}); method {args.method}")
-        print("spatial Jacobian J^s (rows v, w; one column per actuator):")
-        print(np.asarray(out["spatial_jacobian"], dtype=float))
-        print("spatial compliance C^s (columns F, L):")
-        print(np.asarray(out["spatial_compliance"], dtype=float))
+        print("rows: " + ", ".join(TWIST_ROWS))
+        columns = ", ".join(f"{n} (per {u})" if u else n for n, u in labels)
+        print(f"Jacobian columns: {columns}" + (
+            "; angles per radian, not per degree" if any(u == "rad" for _, u in labels)
+            else ""))
+        print("compliance columns: " + ", ".join(WRENCH_COLUMNS))
+        for frame, key in (("spatial", "spatial"), ("body", "body")):
+            print(f"{frame} Jacobian J^{key[0]}:")
+            print(np.asarray(out[f"{key}_jacobian"], dtype=float))
+            print(f"{frame} compliance C^{key[0]}:")
+            print(np.asarray(out[f"{key}_compliance"], dtype=float))
     if not out["converged"]:
         print("ctr-jax: the solve did not converge; no matrices are reported",
               file=sys.stderr)
         return EXIT_NOT_CONVERGED
     return EXIT_OK
+
+
+TWIST_ROWS = ("v_x (m)", "v_y (m)", "v_z (m)", "w_x (rad)", "w_y (rad)", "w_z (rad)")
+"""Rows of the Jacobians and compliances: the tip twist [v; ω]."""
+WRENCH_COLUMNS = ("F_x (N)", "F_y (N)", "F_z (N)", "L_x (N*m)", "L_y (N*m)", "L_z (N*m)")
+"""Columns of the compliances: the tip wrench [F; L] in the base frame."""
 
 
 def _print_summary(out):

@@ -34,6 +34,24 @@ def test_solve_json_matches_the_elastica(capsys):
     assert np.isclose(out["tip_position"][2], z * L, rtol=1e-6)
     assert np.asarray(out["tip_rotation"]).shape == (3, 3)
     assert len(out["backbone"]["s"]) == len(out["backbone"]["position"])
+    R = np.asarray(out["backbone"]["rotation"])
+    assert R.shape == (len(out["backbone"]["s"]), 3, 3)
+    np.testing.assert_allclose(R[-1], out["tip_rotation"], atol=1e-12)
+    np.testing.assert_allclose(R[0], np.eye(3), atol=1e-12)  # the clamped base
+    robot = out["robot"]
+    assert robot["type"] == "Rod" and robot["length"] == 0.5
+    assert np.isclose(robot["bending_torsion_stiffness"][0], EI, rtol=1e-12)
+
+
+def test_actuator_labels_name_units():
+    from ctr_jax.io import load_robot
+
+    assert load_robot("table5_1").actuator_labels() == (
+        [(f"alpha_{i}", "rad") for i in (1, 2, 3)] + [(f"beta_{i}", "m") for i in (1, 2, 3)])
+    assert load_robot("tendon_prototype").actuator_labels()[5] == ("tension_6", "N")
+    assert load_robot("planar_prototype").actuator_labels() == [("tau_1", "N*m"),
+                                                                ("tau_2", "N*m")]
+    assert load_robot("cantilever").actuator_labels() == []
 
 
 def test_plot_is_written(tmp_path, capsys):
@@ -100,6 +118,8 @@ def test_jacobian_command_prints_matrices(capsys):
     code = main(["jacobian", ROBOT, "--tip-force", "1e-6", "0", "0", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert code == 0 and out["converged"]
+    assert out["units"]["twist_rows"][3] == "w_x (rad)" and out["units"]["actuators"] == []
+    assert out["units"]["wrench_columns"][5] == "L_z (N*m)"
     Cb = np.asarray(out["body_compliance"], dtype=float)
     Cs = np.asarray(out["spatial_compliance"], dtype=float)
     assert Cb.shape == Cs.shape == (6, 6)

@@ -200,6 +200,11 @@ class AbstractRobotModel(eqx.Module):
         """A JSON-ready summary of the robot for reports."""
         return {"type": type(self).__name__}
 
+    def actuator_labels(self) -> list[tuple[str, str]]:
+        """`(name, SI unit)` of each actuator, in actuation order, for reports (the
+        Jacobian's columns are per unit of these). Default `("q1", "")`, …"""
+        return [(f"q{i + 1}", "") for i in range(self.num_actuators)]
+
     # --- actuation space (workspace sampling, control) -----------------------------------
 
     def actuation_bounds(self) -> tuple[Actuation, Actuation]:

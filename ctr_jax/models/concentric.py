@@ -195,6 +195,11 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         n = self.num_tubes
         return q[:n], q[n:]
 
+    def actuator_labels(self):
+        n = self.num_tubes
+        return ([(f"alpha_{i + 1}", "rad") for i in range(n)]
+                + [(f"beta_{i + 1}", "m") for i in range(n)])
+
     def default_actuation(self):
         """All tubes at α = 0 and β = 0 (fully extended, bases at $s = 0$)."""
         return jnp.zeros(2 * self.num_tubes, dtype=jnp.result_type(float))

@@ -164,6 +164,9 @@ class PlanarTendonRobot(AbstractRobotModel):
         if not bool(jnp.all(jnp.isfinite(q))):
             raise ValueError(f"torques {q.tolist()}: must be finite")
 
+    def actuator_labels(self):
+        return [(f"tau_{i + 1}", "N*m") for i in range(self.num_actuators)]
+
     def actuation_bounds(self):
         ones = jnp.ones(self.num_actuators, self.max_torque.dtype)
         return -self.max_torque * ones, self.max_torque * ones

@@ -260,6 +260,19 @@ class Rod(AbstractRobotModel):
         moment = EI / self.length
         return jnp.concatenate([jnp.full(3, force), jnp.full(3, moment)])
 
+    def describe(self) -> dict:
+        return {
+            "type": "Rod",
+            "length": float(self.length),
+            "bending_torsion_stiffness": np.asarray(self.bending_torsion_stiffness).tolist(),
+            "shear_extension": bool(self.shear_extension),
+            "shear_extension_stiffness": np.asarray(self.shear_extension_stiffness).tolist(),
+            "section_lengths": np.asarray(self.section_lengths).tolist(),
+            "section_curvatures": np.asarray(self.section_curvatures).tolist(),
+            "weight_per_length": np.asarray(self.weight_per_length).tolist(),
+            "base_position": np.asarray(self.base_position).tolist(),
+        }
+
     def pose(self, y):
         return y[:3], y[3:12].reshape(3, 3)
 

@@ -595,6 +595,9 @@ class TendonRobot(AbstractRobotModel):
                     ">= 0)"
                 )
 
+    def actuator_labels(self):
+        return [(f"tension_{i + 1}", "N") for i in range(self.num_tendons)]
+
     def is_admissible(self, q):
         """Every tension $\\ge 0$ (traceable; the rule of `check_actuation`)."""
         return jnp.all(q >= 0.0)
