@@ -189,7 +189,7 @@ def cmd_solve(args) -> int:
               "iterations); no shape is reported", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     if args.plot:
-        plot_solution(model, sol, args.plot)
+        plot_solution(model, sol, args.plot, load=load)
         if not args.json:
             print(f"plot written to {args.plot}")
     return EXIT_OK

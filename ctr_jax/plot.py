@@ -16,14 +16,17 @@ def _matplotlib():
     return plt
 
 
-def plot_solution(model, solution, path=None, *, title=None):
+def plot_solution(model, solution, path=None, *, title=None, load=None):
     """Draw a solved robot: a 3D view and its three projections (x–z, y–z, x–y).
 
     **Arguments:**
 
     - `model`: the robot model (it chooses what to draw: backbone, tubes, tendons).
     - `solution`: a converged [`Solution`][].
-    - `path`: write a PNG there if given.
+    - `path`: write the figure there if given (PNG, PDF or SVG by the extension).
+    - `title`: default: the model and its tip position.
+    - `load`: a [`ctr_jax.Load`][] to draw: its tip force as an arrow at the tip
+      (length 20 % of the robot's extent, its magnitude in the legend).
 
     **Returns:** the matplotlib figure.
     """
@@ -40,19 +43,40 @@ def plot_solution(model, solution, path=None, *, title=None):
         ax3.plot(p[:, 0], p[:, 1], p[:, 2], color=c, lw=lw, label=label)
         for ax, (a, b, _, _) in zip(axes2, views):
             ax.plot(p[:, a], p[:, b], color=c, lw=lw, label=label)
+    points = np.concatenate([p for _, p in layers])
     tip = np.asarray(solution.tip_position)
-    ax3.scatter(*tip, color="k", s=20)
+    base = np.asarray(solution.position)[0]
+    for where, marker, label in ((base, "s", "base"), (tip, "o", "tip")):
+        ax3.scatter(*where, color="k", marker=marker, s=24, label=label)
+        for ax, (a, b, _, _) in zip(axes2, views):
+            ax.scatter(where[a], where[b], color="k", marker=marker, s=20, zorder=3)
+    force = None if load is None else np.asarray(load.tip_force, dtype=float)
+    if force is not None and np.linalg.norm(force) > 0:
+        span = np.nanmax(points, axis=0) - np.nanmin(points, axis=0)  # NaN: absent tubes
+        extent = float(np.max(span)) or 1.0
+        arrow = 0.2 * extent * force / np.linalg.norm(force)
+        label = f"tip force {np.linalg.norm(force):.3g} N"
+        end = tip + arrow
+        ax3.plot(*np.stack([tip, end]).T, color="crimson", lw=2.0, label=label)
+        ax3.scatter(*end, color="crimson", marker="^", s=18)
+        for ax, (a, b, _, _) in zip(axes2, views):
+            ax.plot([tip[a], end[a]], [tip[b], end[b]], color="crimson", lw=2.0)
+            ax.annotate("", xy=(end[a], end[b]), xytext=(tip[a], tip[b]),
+                        annotation_clip=False,
+                        arrowprops=dict(arrowstyle="-|>", color="crimson", lw=2.0))
+        points = np.concatenate([points, [tip + arrow]])
     ax3.set_xlabel("x (m)")
     ax3.set_ylabel("y (m)")
     ax3.set_zlabel("z (m)")
-    _equal_3d(ax3, np.concatenate([p for _, p in layers]))
+    _equal_3d(ax3, points)
     for ax, (_, _, xl, yl) in zip(axes2, views):
         ax.set_xlabel(xl)
         ax.set_ylabel(yl)
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(True, alpha=0.3)
     ax3.legend(loc="upper left", fontsize=8)
-    fig.suptitle(title or f"{type(model).__name__}: tip at {np.round(tip, 4)} m")
+    where = ", ".join(f"{v:.4g}" for v in tip)
+    fig.suptitle(title or f"{type(model).__name__}: tip at ({where}) m")
     fig.tight_layout()
     if path is not None:
         fig.savefig(path, dpi=110)

@@ -851,8 +851,10 @@ def sample(
         }
         _write_json(out_path / SUMMARY, summary)
         if plot:
-            plot_workspace(result, out_path / PLOT,
-                           title=f"{type(model).__name__} workspace")
+            name = type(model).__name__
+            if robot_file is not None:
+                name = f"{Path(str(robot_file)).stem} ({name})"
+            plot_workspace(result, out_path / PLOT, title=f"{name} workspace")
     return result
 
 

@@ -290,3 +290,24 @@ def test_grid_says_how_many_samples_it_has(tmp_path, capsys):
     assert code == 0
     assert "grid: 4 samples, not 7" in out and "2 per actuator (4)" in out
     assert "9 give 3 per actuator" in out
+
+
+def test_plot_draws_markers_and_the_tip_force():
+    """Base and tip markers in the legend, the tip force as a finite arrow in every view
+    (on a concentric-tube robot, whose absent tube parts are NaN in the drawn layers:
+    the arrow's length came out NaN from them once)."""
+    from ctr_jax import Load, load_robot, solve
+    from ctr_jax.plot import plot_solution
+
+    robot = load_robot("table3_2")
+    load = Load(tip_force=(0.05, 0.0, -0.05))
+    sol = solve(robot, None, load)
+    fig = plot_solution(robot, sol, load=load)
+    arrows = [ln for ax in fig.axes for ln in ax.lines if ln.get_color() == "crimson"]
+    assert len(arrows) == 4, "one arrow in the 3D view and in each projection"
+    for ln in arrows:
+        x, y = np.asarray(ln.get_xdata(), float), np.asarray(ln.get_ydata(), float)
+        assert np.isfinite(x).all() and np.isfinite(y).all() and np.ptp(x) + np.ptp(y) > 0
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert {"base", "tip", "tip force 0.0707 N"} <= set(labels)
+    assert "[" not in fig._suptitle.get_text(), "no NumPy array printing in the title"
