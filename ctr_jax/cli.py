@@ -75,6 +75,13 @@ def build_parser() -> argparse.ArgumentParser:
                      choices=["propagation", "autodiff", "ivp_fd", "bvp_fd"],
                      help="derivative propagation (default), forward-mode autodiff, "
                      "IVP or BVP finite differences")
+    jac.add_argument("--fd-scheme", choices=["forward", "central"], default="forward",
+                     help="finite-difference scheme of ivp_fd and bvp_fd (default forward)")
+    jac.add_argument("--fd-step", type=_positive_float, default=None, metavar="H",
+                     help="relative finite-difference step (default: sqrt or cube root of "
+                     "the noise of what is differenced)")
+    jac.add_argument("--nodes", type=_positive_int, default=None,
+                     help="RK4 steps per segment (default: the robot's own choice)")
     jac.add_argument("--along", action="store_true", help="also the matrices along s")
     jac.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -202,7 +209,12 @@ def cmd_jacobian(args) -> int:
 
     model = _load_model(args.robot)
     q = _actuation(model, args)
-    result = jacobians(model, q, _load(args), method=args.method, along=args.along)
+    from . import FixedStep, ModelDefault
+
+    integrator = (ModelDefault() if args.nodes is None
+                  else FixedStep(steps_per_segment=args.nodes))
+    result = jacobians(model, q, _load(args), method=args.method, along=args.along,
+                       integrator=integrator, fd_scheme=args.fd_scheme, fd_step=args.fd_step)
     out = jacobian_json(result)
     labels = model.actuator_labels()
     out["units"] = {
@@ -284,6 +296,17 @@ def check_plot_path(option: str, path: str) -> Path:
         raise CliError(f"{option} {path}: {found}; give a file name ending in {kinds}")
     _check_writable(p)
     return p
+
+
+def _positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{value}: must be a positive number")
+    return value
 
 
 def _positive_int(text: str) -> int:

@@ -105,6 +105,10 @@ class Jacobians(eqx.Module):
     method: str = eqx.field(static=True, default="propagation")
 
 
+BVP_FD_TOL = 1e-12
+"""Newton tolerance (scaled residual) of the BVPs that `"bvp_fd"` differences."""
+
+
 def _default_step(scheme, dtype, noise=0.0):
     """$\\sqrt{\\epsilon}$ (forward) or $\\epsilon^{1/3}$ (central), with $\\epsilon$ the
     relative noise of what is differenced: round-off, or the Newton tolerance for
@@ -208,10 +212,14 @@ def _bvp_fd(model, q, load, unknowns, integrator, newton, along, step, scheme):
             return ys, stats.converged
         return y_end, stats.converged
 
-    # The base solution is the converged one; only the perturbed BVPs are solved.
+    # The base solution polished to the same (tight) tolerance as the perturbed ones,
+    # which are warm-started from it: their difference is then the derivative, not
+    # the solver's tolerance over the step.
+    unknowns, base_stats, _ = shoot(model, q, load, unknowns, integrator, newton)
     y_end, _, ys = integrate(model, integrator, unknowns, q, load, dense=along)
     base = ys if along else y_end
     h, (values, ok) = _perturbed(bvp, theta, step, scheme)
+    ok = ok & base_stats.converged
     V = _quotients(base, values, h, scheme)
     y_end = base[-1] if along else base
     return (
@@ -369,7 +377,8 @@ def jacobians(
     - `fd_step`: relative finite-difference step, $\\Delta x_i = $ `fd_step`
       $\\cdot \\max(|x_i|, 1)$ (SI units); default $\\sqrt{\\epsilon}$ for forward and
       $\\epsilon^{1/3}$ for central differences, with $\\epsilon$ the machine epsilon
-      (IVP) or the Newton tolerance (BVP).
+      (IVP) or the tolerance the BVPs are solved to (BVP: [`BVP_FD_TOL`][], or the
+      `newton` tolerance if tighter; the base solution is polished to it too).
     - `fd_scheme`: `"forward"` (the dissertation's, $n + 1$ evaluations) or `"central"`.
     - `fd_batched`: evaluate the perturbed problems as one `jax.vmap` batch (default) or
       one after the other (`jax.lax.map`, as a plain loop would).
@@ -394,9 +403,19 @@ def jacobians(
         load = with_probe_loads(load, wrench_arc_lengths)
     if guess is None:
         guess = model.initial_guess(q, load)
-    noise = newton.tolerance(q.dtype) if method == "bvp_fd" else 0.0
-    step = fd_step if fd_step is not None else _default_step(fd_scheme, q.dtype, noise)
     solved = _solve_stage(model, q, load, guess, integrator, newton, shooting)
+    noise = 0.0
+    if method == "bvp_fd":
+        # The base and perturbed BVPs are solved to BVP_FD_TOL in float64 (a Newton step
+        # or two beyond the solve's own tolerance): with 1e-10 and a forward step of
+        # 1e-5 the quotients were 6e-5 to 9e-5 off in dp/dbeta.
+        tight = BVP_FD_TOL if jnp.finfo(q.dtype).bits == 64 else newton.tolerance(q.dtype)
+        newton = Newton(tol=min(newton.tolerance(q.dtype), tight),
+                        max_steps=newton.max_steps, max_backtracks=newton.max_backtracks,
+                        continuation=newton.continuation,
+                        max_total_steps=newton.max_total_steps)
+        noise = newton.tol
+    step = fd_step if fd_step is not None else _default_step(fd_scheme, q.dtype, noise)
     if method in ("propagation", "autodiff"):
         step, fd_scheme = None, None  # not used: keep them out of the compilation key
     else:

@@ -479,3 +479,21 @@ def test_methods_agree_dissertation_robots(name):
     predicted = ref.spatial_jacobian @ dq
     err = np.linalg.norm(twist - predicted) / np.linalg.norm(predicted)
     assert err < 1e-2, f"{name}: tip twist for an actuation step, rel. error {err:.1e}"
+
+
+def test_finite_differences_agree_at_their_defaults():
+    """Both finite-difference methods at their default scheme and step (forward, the
+    dissertation's) agree with derivative propagation to 1e-5 relative on the actuated
+    rod (the base and the perturbed BVPs solved to `BVP_FD_TOL`: at the solve's own
+    1e-10 the BVP quotients were 1e-5 and more off)."""
+    from ctr_jax.jacobians import BVP_FD_TOL
+
+    assert BVP_FD_TOL < 1e-10
+    model = _inserted_rod()
+    ref = jacobians(model, Q, ACT_LOAD, integrator=INTEGRATOR)
+    for method in ("ivp_fd", "bvp_fd"):
+        res = jacobians(model, Q, ACT_LOAD, method=method, integrator=INTEGRATOR)
+        assert bool(res.converged)
+        for name in ("spatial_jacobian", "spatial_compliance"):
+            err = _rel(getattr(res, name), getattr(ref, name))
+            assert err < 1e-5, f"{method} {name}: rel. {err:.2e} at the defaults"
