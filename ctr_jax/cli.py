@@ -143,6 +143,13 @@ def _actuation(model, args):
     return q
 
 
+def _integrator(args):
+    """`--nodes N`: N RK4 steps per segment; else the robot's own choice."""
+    from ._core.integrate import FixedStep, ModelDefault
+
+    return ModelDefault() if args.nodes is None else FixedStep(steps_per_segment=args.nodes)
+
+
 def _load(args):
     from ._load import Load
 
@@ -174,7 +181,7 @@ def solution_json(model, sol) -> dict:
 
 
 def cmd_solve(args) -> int:
-    from . import FixedStep, ModelDefault, solve
+    from . import solve
     from .plot import plot_solution
 
     if args.plot:
@@ -182,9 +189,7 @@ def cmd_solve(args) -> int:
     model = _load_model(args.robot)
     q = _actuation(model, args)
     load = _load(args)
-    integrator = (ModelDefault() if args.nodes is None
-                  else FixedStep(steps_per_segment=args.nodes))
-    sol = solve(model, q, load, integrator=integrator)
+    sol = solve(model, q, load, integrator=_integrator(args))
     out = solution_json(model, sol)
     if args.json:
         print(json.dumps(out))
@@ -209,12 +214,9 @@ def cmd_jacobian(args) -> int:
 
     model = _load_model(args.robot)
     q = _actuation(model, args)
-    from . import FixedStep, ModelDefault
-
-    integrator = (ModelDefault() if args.nodes is None
-                  else FixedStep(steps_per_segment=args.nodes))
     result = jacobians(model, q, _load(args), method=args.method, along=args.along,
-                       integrator=integrator, fd_scheme=args.fd_scheme, fd_step=args.fd_step)
+                       integrator=_integrator(args), fd_scheme=args.fd_scheme,
+                       fd_step=args.fd_step)
     out = jacobian_json(result)
     labels = model.actuator_labels()
     out["units"] = {
@@ -266,23 +268,18 @@ PLOT_FORMATS = ("png", "pdf", "svg")
 """File types `--plot` writes (matplotlib's, by the file name's extension)."""
 
 
-def writable_folder(folder: Path, what: str = "output folder") -> None:
-    """Raise [`CliError`][] unless a file can be created in `folder`."""
-    from ._paths import cannot_write
-
-    reason = cannot_write(folder)
-    if reason:
-        raise CliError(f"{folder}: the {what} {reason}")
-
-
 def _check_writable(path: Path) -> None:
     """`path` can be written: its folder exists and is writable, and it is not a folder."""
+    from ._paths import cannot_write
+
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise CliError(f"{path}: folder {folder} does not exist")
     if path.is_dir():
         raise CliError(f"{path}: a folder, not a file name")
-    writable_folder(folder, "folder")
+    reason = cannot_write(folder)
+    if reason:
+        raise CliError(f"{folder}: the folder {reason}")
 
 
 def check_plot_path(option: str, path: str) -> Path:
@@ -298,26 +295,23 @@ def check_plot_path(option: str, path: str) -> Path:
     return p
 
 
-def _positive_float(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{value}: must be a positive number")
-    return value
+def _positive(convert, noun: str):
+    """An argparse type: `convert(text)`, finite and > 0 (for integers: ≥ 1)."""
+    def parse(text: str):
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {noun}") from None
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(
+                f"{value}: must be a positive {noun.split()[-1]}")
+        return value
+
+    return parse
 
 
-def _positive_int(text: str) -> int:
-    """argparse type: an integer ≥ 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value}: must be a positive integer")
-    return value
+_positive_float = _positive(float, "a number")
+_positive_int = _positive(int, "an integer")
 
 
 def builtin_robot_lines() -> list[str]:
@@ -361,7 +355,7 @@ def cmd_check(args) -> int:
         "unknowns": model.num_unknowns,
         "states": model.num_states,
     }
-    integrator = model.default_integrator() if hasattr(model, "default_integrator") else None
+    integrator = model.default_integrator()
     steps = getattr(integrator, "steps_per_segment", None)
     if steps is not None:
         solver = type(getattr(integrator, "solver", None)).__name__

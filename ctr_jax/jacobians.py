@@ -18,6 +18,7 @@ moment about the tip point). Body versions are $\\mathrm{Ad}_{g^{-1}}$ times the
 ones (same wrench coordinates).
 """
 
+import dataclasses
 from typing import Literal
 
 import equinox as eqx
@@ -409,12 +410,10 @@ def jacobians(
         # The base and perturbed BVPs are solved to BVP_FD_TOL in float64 (a Newton step
         # or two beyond the solve's own tolerance): with 1e-10 and a forward step of
         # 1e-5 the quotients were 6e-5 to 9e-5 off in dp/dbeta.
-        tight = BVP_FD_TOL if jnp.finfo(q.dtype).bits == 64 else newton.tolerance(q.dtype)
-        newton = Newton(tol=min(newton.tolerance(q.dtype), tight),
-                        max_steps=newton.max_steps, max_backtracks=newton.max_backtracks,
-                        continuation=newton.continuation,
-                        max_total_steps=newton.max_total_steps)
-        noise = newton.tol
+        if jnp.finfo(q.dtype).bits == 64:
+            newton = dataclasses.replace(
+                newton, tol=min(newton.tolerance(q.dtype), BVP_FD_TOL))
+        noise = newton.tolerance(q.dtype)
     step = fd_step if fd_step is not None else _default_step(fd_scheme, q.dtype, noise)
     if method in ("propagation", "autodiff"):
         step, fd_scheme = None, None  # not used: keep them out of the compilation key

@@ -50,13 +50,13 @@ def plot_solution(model, solution, path=None, *, title=None, load=None):
         ax3.scatter(*where, color="k", marker=marker, s=24, label=label)
         for ax, (a, b, _, _) in zip(axes2, views):
             ax.scatter(where[a], where[b], color="k", marker=marker, s=20, zorder=3)
-    force = None if load is None else np.asarray(load.tip_force, dtype=float)
-    if force is not None and np.linalg.norm(force) > 0:
+    force = np.zeros(3) if load is None else np.asarray(load.tip_force, dtype=float)
+    magnitude = float(np.linalg.norm(force))
+    if magnitude > 0:
         span = np.nanmax(points, axis=0) - np.nanmin(points, axis=0)  # NaN: absent tubes
         extent = float(np.max(span)) or 1.0
-        arrow = 0.2 * extent * force / np.linalg.norm(force)
-        label = f"tip force {np.linalg.norm(force):.3g} N"
-        end = tip + arrow
+        end = tip + 0.2 * extent * force / magnitude
+        label = f"tip force {magnitude:.3g} N"
         ax3.plot(*np.stack([tip, end]).T, color="crimson", lw=2.0, label=label)
         ax3.scatter(*end, color="crimson", marker="^", s=18)
         for ax, (a, b, _, _) in zip(axes2, views):
@@ -64,7 +64,7 @@ def plot_solution(model, solution, path=None, *, title=None, load=None):
             ax.annotate("", xy=(end[a], end[b]), xytext=(tip[a], tip[b]),
                         annotation_clip=False,
                         arrowprops=dict(arrowstyle="-|>", color="crimson", lw=2.0))
-        points = np.concatenate([points, [tip + arrow]])
+        points = np.concatenate([points, [end]])
     ax3.set_xlabel("x (m)")
     ax3.set_ylabel("y (m)")
     ax3.set_zlabel("z (m)")

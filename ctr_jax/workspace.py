@@ -556,10 +556,16 @@ def _check_manifest(path: Path, old: dict, settings: dict) -> None:
         shown = "; ".join(f"{key}: stored {_short(a)}, now {_short(b)}"
                           for key, a, b in diff[:4])
         more = f"; and {len(diff) - 4} more" if len(diff) > 4 else ""
-        raise ValueError(
-            f"{path}: cannot resume: the run was started with other settings "
-            f"({shown}{more})"
-        )
+        raise _SettingsMismatch(path, f"({shown}{more})")
+
+
+class _SettingsMismatch(ValueError):
+    """A resume whose settings differ from the stored run's; `details` lists them."""
+
+    def __init__(self, path, details: str):
+        super().__init__(
+            f"{path}: cannot resume: the run was started with other settings {details}")
+        self.details = details
 
 
 # Recorded in the manifest, but not a difference: bounds given equal to the robot's own
@@ -851,10 +857,8 @@ def sample(
         }
         _write_json(out_path / SUMMARY, summary)
         if plot:
-            name = type(model).__name__
-            if robot_file is not None:
-                name = f"{Path(str(robot_file)).stem} ({name})"
-            plot_workspace(result, out_path / PLOT, title=f"{name} workspace")
+            plot_workspace(result, out_path / PLOT,
+                           title=f"{_robot_title(model, robot_file)} workspace")
     return result
 
 
@@ -941,6 +945,12 @@ def _thin(points: np.ndarray, limit: int) -> np.ndarray:
 # --- demo ---------------------------------------------------------------------------------
 
 
+def _robot_title(model, robot_file=None) -> str:
+    """`table5_1 (ConcentricTubeRobot)`, or the model's type without a file."""
+    name = type(model).__name__
+    return name if robot_file is None else f"{Path(str(robot_file)).stem} ({name})"
+
+
 def run_demo(out_dir="ctr-jax-demo", *, robot_file=None, samples: int | None = None,
              quiet: bool = False, resume: bool = True) -> WorkspaceResult:
     """A workspace run that writes `out_dir/workspace.png`: by default of a built-in
@@ -973,19 +983,16 @@ def run_demo(out_dir="ctr-jax-demo", *, robot_file=None, samples: int | None = N
             # model's exact zero-load case, with fewer states (faster to compile and
             # to run).
             model = free_space()
-        title = f"{Path(robot_file).stem} ({type(model).__name__})"
+        title = _robot_title(model, robot_file)
     out = Path(out_dir)
     try:
         result = sample(model, samples or default_samples, scheme="sobol", load=load,
                         chunk_size=500, out=out, resume=resume, quiet=quiet, plot=False,
                         robot_file=robot_file)
-    except ValueError as e:
-        if "cannot resume" not in str(e):
-            raise
+    except _SettingsMismatch as e:
         raise ValueError(
-            f"{out} holds another demo run, which this one cannot finish: "
-            f"{str(e).split('other settings ', 1)[-1]}; choose another folder (--out) or "
-            "delete this one"
+            f"{out} holds another demo run, which this one cannot finish: {e.details}; "
+            "choose another folder (--out) or delete this one"
         ) from None
     plot_workspace(result, out / PLOT, title=title)
     return result
