@@ -100,7 +100,9 @@ def check_inputs(model: AbstractRobotModel, q=None, load=None, guess=None) -> No
                 f"shape {shape} (nothing is broadcast)"
             )
         if nq and _is_concrete(q):
-            model.check_actuation(q)
+            # Through the class: `model.check_actuation` builds an equinox bound-method
+            # module on every access (~0.1-0.2 ms, most of this check's cost).
+            type(model).check_actuation(model, q)
     if load is not None and not all(
         not _is_concrete(x) or np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(load)
     ):
@@ -148,8 +150,9 @@ def solve(
       `False`, at the base and the tip only: no integration beyond the shooting
       iterations themselves, for real-time loops that need the tip (static).
     - `check`: check the inputs first ([`check_inputs`][]: shapes, admissibility of a
-      concrete `q`, a finite load); `False` skips the checks (0.1–0.2 ms per call)
-      for inner loops whose inputs are known good.
+      concrete `q`, a finite load); `False` skips the checks (0.2–0.5 ms per call:
+      a warm Table 5.1 solve took 3.4–3.6 ms with them, 2.9–3.1 ms without) for inner
+      loops whose inputs are known good.
 
     **Returns:** a [`Solution`][]. Derivatives of its fields with respect to the
     model's parameters, `q` and `load` are exact derivatives of the discretised
