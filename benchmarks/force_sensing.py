@@ -17,7 +17,8 @@
   force prior, for a carried prior with process noise, and for the fixed prior with
   the actuation measurement used once (`actuation_in_update=False`); the 3-D estimate on the
   Table 5.1 robot and the tendon prototype (singular values of the position
-  compliance and the force resolution a 0.1 mm tracker gives in each direction).
+  compliance and the force resolution a 0.1 mm tracker gives in each direction), with
+  three sensor layouts: tip position, tip pose (6-DOF), tip and mid-length positions.
 """
 
 import argparse
@@ -193,16 +194,20 @@ def consistency(runs):
 
 
 def three_d(runs):
-    """The filter on 3-D robots from tip position alone: a 0.1 mm tracker, actuators
-    measured to 1e-4 of their bounds, a constant tip force; the iterated EKF (three
-    relinearisations per step)."""
+    """The filter on 3-D robots: a 0.1 mm tracker at the tip (and 1° in orientation
+    for the 6-DOF case, and a second 0.1 mm tracker at mid-length), actuators measured
+    to 1e-4 of their bounds, a constant tip force; the iterated EKF (Levenberg-Marquardt,
+    eight relinearisations per step), carried force prior."""
+    import jax.numpy as jnp
     import numpy as np
 
     import ctr_jax
     from ctr_jax import Load, sensing
 
     results = {}
-    sigma_p = 1e-4
+    sigma_p, sigma_r = 1e-4, np.radians(1.0)
+    layouts = (("tip position", "position", False), ("tip pose", "pose", False),
+               ("tip and mid-length positions", "position", True))
     for name, q, F in (
         ("table5_1", None, np.array([0.01, -0.01, 0.005])),
         ("tendon_prototype", np.array([2.0, 0.0, 1.0, 0.0, 0.5, 0.0]),
@@ -217,58 +222,86 @@ def three_d(runs):
             act_var = (1e-4 * np.where(np.isfinite(hi - lo), hi - lo, 1.0)) ** 2
         except NotImplementedError:
             act_var = np.full(nq, 1e-6)
-        Qm = np.diag(np.concatenate([np.full(3, sigma_p**2), act_var]))
         pc = sensing.pose_covariance(robot, q, Load(tip_force=tuple(F)), kind="position")
         s = np.linalg.svd(np.asarray(pc.compliance), compute_uv=False)
         _, _, Vt = np.linalg.svd(np.asarray(pc.compliance))
-        ekf = sensing.ForceEKF(robot, measurement="position", measurement_cov=Qm,
-                               force_prior_cov=0.1**2 * np.eye(3), force_process_cov=1e-6,
-                               iterations=3)
-        poses = sensing.true_poses(robot, q[None], F[None], kind="position")
-        T = 40
-        coverage, final, converged = [], [], []
-        t0 = time.perf_counter()
-        for seed in range(runs):
-            z = sensing.noisy_measurements(np.repeat(poses, T, 0), np.tile(q, (T, 1)), Qm,
-                                           seed=seed)
-            st = ekf.init(z[0])
-            states = ekf.run(st, z[1:])
-            err = np.asarray(ekf.force(states)) - F
-            d2 = np.asarray(sensing.mahalanobis_squared(err, ekf.force_covariance(states)))
-            coverage.append(np.mean(d2 <= 9.0))
-            converged.append(np.mean(np.asarray(states.converged)))
-            final.append(np.abs(Vt @ err[-1]))
-        results[name] = {
+        sol = ctr_jax.solve(robot, jnp.asarray(q), Load(tip_force=tuple(F)))
+        length = float(np.asarray(sol.s)[-1])
+        entry = {
             "actuation": np.asarray(q).tolist(),
             "true_force_N": F.tolist(),
             "compliance_singular_values_m_per_N": s.tolist(),
             "force_directions": Vt.tolist(),
             "single_measurement_force_sigma_N": (sigma_p / s).tolist(),
-            "final_abs_error_along_directions_N_mean": np.mean(final, axis=0).tolist(),
-            "coverage_3sigma": float(np.mean(coverage)),
-            "nominal_coverage_3sigma": sensing.coverage_probability(3),
-            "converged_steps": float(np.mean(converged)),
-            "steps": T,
-            "runs": runs,
-            "seconds": time.perf_counter() - t0,
         }
+        for label, kind, mid in layouts:
+            points = (0.5 * length,) if mid else None
+            pose_var = [sigma_p**2] * 3 + ([sigma_r**2] * 3 if kind == "pose" else [])
+            pose_var += [sigma_p**2] * (3 if mid else 0)
+            Qm = np.diag(np.concatenate([pose_var, act_var]))
+            ekf = sensing.ForceEKF(robot, measurement=kind, points=points,
+                                   measurement_cov=Qm, force_prior_cov=0.1**2 * np.eye(3),
+                                   force_process_cov=1e-6, iterations=8)
+            wrench = jnp.concatenate([jnp.asarray(F), jnp.zeros(3)])
+            truth = ctr_jax.realtime_solver(robot, points=points)(
+                jnp.asarray(q), wrench, sol.unknowns)
+            pose = [np.asarray(sensing.pose_vector(truth.tip_position, truth.tip_rotation,
+                                                   kind))]
+            if mid:
+                pose.append(np.asarray(truth.point_positions).reshape(-1))
+            pose = np.concatenate(pose)[None]
+            T = 40
+            coverage, final, sig, converged = [], [], [], []
+            t0 = time.perf_counter()
+            for seed in range(runs):
+                z = sensing.noisy_measurements(np.repeat(pose, T, 0), np.tile(q, (T, 1)),
+                                               Qm, seed=seed)
+                states = ekf.run(ekf.init(z[0]), z[1:])
+                err = np.asarray(ekf.force(states)) - F
+                P = np.asarray(ekf.force_covariance(states))
+                d2 = np.asarray(sensing.mahalanobis_squared(err, P))
+                coverage.append(np.mean(d2 <= 9.0))
+                converged.append(np.mean(np.asarray(states.converged)))
+                final.append(np.abs(Vt @ err[-1]))
+                sig.append(np.sqrt(np.diag(Vt @ P[-1] @ Vt.T)))
+            entry[label] = {
+                "final_abs_error_along_directions_N_mean": np.mean(final, axis=0).tolist(),
+                "final_sigma_along_directions_N_mean": np.mean(sig, axis=0).tolist(),
+                "coverage_3sigma": float(np.mean(coverage)),
+                "converged_steps": float(np.mean(converged)),
+                "seconds": time.perf_counter() - t0,
+            }
+            print(f"{name}, {label}: after {T} steps |error| along the compliance's "
+                  f"directions {np.array2string(np.mean(final, axis=0), precision=3)} N, "
+                  f"σ {np.array2string(np.mean(sig, axis=0), precision=3)} N, 3σ "
+                  f"coverage {100 * np.mean(coverage):.1f} %", flush=True)
+        entry.update(nominal_coverage_3sigma=sensing.coverage_probability(3), steps=40,
+                     runs=runs)
+        results[name] = entry
         resolution = np.array2string(sigma_p / s, precision=3)
         print(f"{name}: C singular values {np.array2string(s, precision=4)} m/N; one "
-              f"0.1 mm measurement resolves the force to {resolution} N "
-              f"along its directions; after {T} steps |error| along them "
-              f"{np.array2string(np.mean(final, axis=0), precision=4)} N, 3σ coverage "
-              f"{100 * np.mean(coverage):.1f} %", flush=True)
+              f"0.1 mm measurement resolves the force to {resolution} N along its "
+              f"directions", flush=True)
     return results
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=200)
-    parser.add_argument("--runs-3d", type=int, default=20)
+    parser.add_argument("--runs-3d", type=int, default=10)
     parser.add_argument("--out", type=Path, default=HERE / "results")
+    parser.add_argument("--only-3d", action="store_true",
+                        help="run the 3-D study alone (merged into an existing JSON)")
     args = parser.parse_args(argv)
     _setup()
     args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "force_sensing.json"
+    if args.only_3d:
+        report = json.loads(path.read_text()) if path.exists() else {}
+        report["three_d"] = three_d(args.runs_3d)
+        path.write_text(json.dumps(report, indent=1))
+        print(f"wrote {path}")
+        return
     report = {"figure_5_8": figure_5_8(args.out)}
     figure_sim(args.out, "a", (("Q (5.50)", 1), ("10 averaged, Q/10", 10)),
                "Figure 5.9: the tip force jumps to (30, 30) mN, actuators moving",
@@ -278,7 +311,6 @@ def main(argv=None):
                "figure_5_10.png")
     report["consistency"] = consistency(args.runs)
     report["three_d"] = three_d(args.runs_3d)
-    path = args.out / "force_sensing.json"
     path.write_text(json.dumps(report, indent=1))
     print(f"wrote {path} and the figures beside it")
 

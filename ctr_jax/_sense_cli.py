@@ -4,7 +4,11 @@ Input CSV (a header row, then one measurement per row, SI units):
 
 - `measurement = planar` (robots in the plane, e.g. `planar_prototype`): columns
   `x`, `y` (m), `theta` (rad), then `q1` … `qn` (the actuation, the robot's units);
-- `measurement = position` (any robot): `px`, `py`, `pz` (m), then `q1` … `qn`.
+- `measurement = position` (any robot): `px`, `py`, `pz` (m), then `q1` … `qn`;
+- `measurement = pose` (a 6-DOF tracker): `px`, `py`, `pz` (m), `rx`, `ry`, `rz` (the
+  tip's rotation vector, rad), then `q1` … `qn`;
+- with `--points S1 S2 …` (backbone points at those arc lengths, m; not with
+  `planar`): also `b1x`, `b1y`, `b1z`, `b2x`, … (m) for the points in that order.
 
 Other columns (a time stamp, say) are ignored. Output CSV, one row per measurement
 after the first (which initialises the filter): `step`, `converged`, the force estimate
@@ -17,7 +21,8 @@ import math
 import sys
 from pathlib import Path
 
-POSE_COLUMNS = {"planar": ("x", "y", "theta"), "position": ("px", "py", "pz")}
+POSE_COLUMNS = {"planar": ("x", "y", "theta"), "position": ("px", "py", "pz"),
+                "pose": ("px", "py", "pz", "rx", "ry", "rz")}
 FORCE_NAMES = ("F_x", "F_y", "F_z")
 
 
@@ -31,7 +36,8 @@ def add_sense_parser(subparsers) -> None:
         description="Estimate the tip force on the robot in ROBOT.toml from a CSV of "
         "measured tip poses and actuations, with the extended Kalman filter of the "
         "dissertation's 5.4.4 (state [pose, actuation, force]). Input columns: "
-        "x, y, theta, q1..qn (--measurement planar) or px, py, pz, q1..qn (position), "
+        "x, y, theta, q1..qn (--measurement planar), px, py, pz, q1..qn (position) or "
+        "px, py, pz, rx, ry, rz, q1..qn (pose), and b1x, b1y, b1z, ... for --points; "
         "SI units. Writes the estimates and their covariances as CSV.",
     )
     _add_robot_argument(p, "planar_prototype")
@@ -40,13 +46,18 @@ def add_sense_parser(subparsers) -> None:
     p.add_argument("--out", metavar="FILE.csv",
                    help="where to write the estimates (default: standard output)")
     p.add_argument("--measurement", choices=tuple(POSE_COLUMNS), default=None,
-                   help="pose columns: planar (x, y, theta) or position (px, py, pz); "
+                   help="pose columns: planar (x, y, theta), position (px, py, pz) or "
+                   "pose (px, py, pz, rx, ry, rz: position and rotation vector); "
                    "default planar for a planar robot, else position")
+    p.add_argument("--points", type=float, nargs="+", default=None, metavar="S",
+                   help="arc lengths (m) of measured backbone points; columns b1x, b1y, "
+                   "b1z, b2x, ... (not with planar)")
     p.add_argument("--position-sigma", type=float, default=1e-3, metavar="M",
                    help="standard deviation of each measured coordinate (m; default "
                    "1e-3, eq. 5.50's 1 mm)")
     p.add_argument("--angle-sigma", type=float, default=1.0, metavar="DEG",
-                   help="standard deviation of the measured theta (degrees; default 1)")
+                   help="standard deviation of the measured theta, or of each rotation "
+                   "vector component (degrees; default 1)")
     p.add_argument("--actuator-sigma", type=float, default=1e-3, metavar="X",
                    help="standard deviation of each measured actuator value (its units; "
                    "default 1e-3, eq. 5.50's 1 mN m)")
@@ -101,16 +112,24 @@ def cmd_sense(args) -> int:
         if getattr(args, name) < 1:
             raise CliError(f"--{name} {getattr(args, name)}: must be a positive integer")
     nq = model.num_actuators
-    columns = POSE_COLUMNS[kind] + tuple(f"q{i + 1}" for i in range(nq))
+    if args.points is not None and kind == "planar":
+        raise CliError("--points: backbone points need --measurement position or pose")
+    point_columns = tuple(f"b{i + 1}{c}" for i in range(len(args.points or ()))
+                          for c in "xyz")
+    columns = POSE_COLUMNS[kind] + point_columns + tuple(f"q{i + 1}" for i in range(nq))
     z = np.asarray(_read(Path(args.measurements), columns))
     pose_var = [args.position_sigma**2] * 3
     if kind == "planar":
         pose_var[2] = math.radians(args.angle_sigma) ** 2
+    elif kind == "pose":
+        pose_var += [math.radians(args.angle_sigma) ** 2] * 3
+    pose_var += [args.position_sigma**2] * len(point_columns)
     Q = np.diag(pose_var + [args.actuator_sigma**2] * nq)
     nf = sensing.force_dimension(kind)
     W = None if args.force_process_sigma is None else args.force_process_sigma**2
     try:
-        ekf = sensing.ForceEKF(model, measurement=kind, measurement_cov=Q,
+        ekf = sensing.ForceEKF(model, measurement=kind, points=args.points,
+                               measurement_cov=Q,
                                force_prior_cov=args.force_prior_sigma**2 * np.eye(nf),
                                force_process_cov=W, iterations=args.iterations)
         state = ekf.init(z[0])
@@ -124,7 +143,7 @@ def cmd_sense(args) -> int:
     names = FORCE_NAMES[:nf]
     header = (["step", "converged", *names, *(f"sigma_{n}" for n in names)]
               + [f"cov_{names[i]}_{names[j]}" for i in range(nf) for j in range(i, nf)]
-              + [f"estimated_{c}" for c in POSE_COLUMNS[kind]])
+              + [f"estimated_{c}" for c in POSE_COLUMNS[kind] + point_columns])
     out = open(args.out, "w", newline="") if args.out else sys.stdout
     try:
         w = csv.writer(out)

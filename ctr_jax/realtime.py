@@ -27,6 +27,7 @@ $B_u$ for the next call.
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from ._core.integrate import AbstractIntegrator, integrate
@@ -41,6 +42,7 @@ from ._core.sensitivity import (
 from ._core.shooting import Newton, _newton_step, _norm, _scaled_residual
 from ._core.solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON
 from ._load import Load
+from .jacobians import with_probe_loads
 
 
 class RealtimeResult(eqx.Module):
@@ -58,6 +60,9 @@ class RealtimeResult(eqx.Module):
       respect to the unknowns near the root, for the next call's quasi-Newton iterations.
     - `converged`, `residual_norm` (scaled), `iterations` (Newton and quasi-Newton
       iterations).
+    - `point_positions` (P, 3), `point_spatial_jacobian` (P, 6, n_q),
+      `point_spatial_compliance` (P, 6, 6): at the backbone points asked for with
+      `points` (twists of the body frame there, per tip wrench); `None` otherwise.
     """
 
     tip_position: Float[Array, "3"]
@@ -71,6 +76,9 @@ class RealtimeResult(eqx.Module):
     converged: Bool[Array, ""]
     residual_norm: Float[Array, ""]
     iterations: Int[Array, ""]
+    point_positions: Float[Array, "points 3"] | None = None
+    point_spatial_jacobian: Float[Array, "points 6 actuation"] | None = None
+    point_spatial_compliance: Float[Array, "points 6 6"] | None = None
 
 
 def _warm_newton(model, integrator, q, load, guess, tol, max_iterations, max_backtracks):
@@ -144,6 +152,7 @@ def realtime_solver(
     newton: Newton = DEFAULT_NEWTON,
     max_iterations: int = 8,
     jacobians: bool = True,
+    points=None,
 ):
     """A compiled warm solve `step(q, tip_wrench, guess) -> RealtimeResult`.
 
@@ -157,6 +166,11 @@ def realtime_solver(
       start from the last solution is the point of a real-time loop).
     - `max_iterations`: Newton iterations at most per call (static).
     - `jacobians`: also return $J$ and $C$ (default); `False` for the tip pose alone.
+    - `points`: arc lengths (m) of backbone points (e.g. electromagnetic trackers or
+      FBG stations along the robot) whose positions and derivatives are returned too:
+      zero probe loads put a node at each, and the same forward-mode pass gives their
+      spatial Jacobians and compliances (fixed arc length). Needs `jacobians=True` and
+      a model that takes point loads.
 
     **Returns:** a function of arrays `step(q, tip_wrench, guess, newton_jacobian=None)`:
     `q` shape (n_q,), `tip_wrench` = $[F; L]$ shape (6,) in the base frame, `guess`
@@ -173,6 +187,24 @@ def realtime_solver(
     ):
         raise ValueError(f"max_iterations must be a positive integer, got {max_iterations!r}")
     n_q = model.num_actuators
+    probes = None
+    if points is not None:
+        probes = np.asarray(points, dtype=float).reshape(-1)
+        if not jacobians:
+            raise ValueError("points: needs jacobians=True")
+        if probes.size == 0 or not np.all(np.isfinite(probes)) or np.any(probes <= 0):
+            raise ValueError(f"points: arc lengths must be finite and > 0 m (the base "
+                             f"does not move), got {np.asarray(points).tolist()}")
+        load = with_probe_loads(load, probes)
+        try:
+            s_break = np.asarray(model.breakpoints(model.default_actuation(), load))
+        except ValueError as e:
+            raise ValueError(f"points: {e}") from None
+        missing = [float(a) for a in probes if not np.any(np.abs(s_break - a) <= 1e-12)]
+        if missing:
+            raise ValueError(f"points: {type(model).__name__} places no node at "
+                             f"{missing} m (it takes no point loads there)")
+        probes = jnp.asarray(probes)
 
     def step(q, tip_wrench, guess, newton_jacobian=None):
         q = jnp.asarray(q, guess.dtype)
@@ -198,20 +230,38 @@ def realtime_solver(
             )
         ok = nrm <= tol
         theta = pack_parameters(q, ld)
-        n_t = theta.shape[0]
+        # Tangents along the actuation and the tip wrench only (point loads' wrenches,
+        # probes included, are held fixed).
+        n_t = n_q + 6
+        fixed = theta[n_t:]
+        point_fields = (None, None, None)
         if jacobians:
             def ivp(z):
-                qq, lz = unpack_parameters(z[:n_t], ld, n_q)
-                y_end, _, _ = integrate(model, integrator, z[n_t:], qq, lz)
-                return (y_end, model.residual(y_end, qq, lz)), y_end
+                qq, lz = unpack_parameters(jnp.concatenate([z[:n_t], fixed]), ld, n_q)
+                y_end, s_nodes, y_nodes = integrate(model, integrator, z[n_t:], qq, lz,
+                                                    dense=probes is not None)
+                if probes is None:
+                    return (y_end, model.residual(y_end, qq, lz)), (y_end, None)
+                # The first node at each probe: the end of the segment before it.
+                idx = jnp.argmin(jnp.abs(jax.lax.stop_gradient(s_nodes)[None, :]
+                                         - probes[:, None]), axis=1)
+                y_pts = y_nodes[idx]
+                return (y_end, model.residual(y_end, qq, lz), y_pts), (y_end, y_pts)
 
-            (V, B), y_end = jax.jacfwd(ivp, has_aux=True)(jnp.concatenate([theta, x]))
+            out, (y_end, y_pts) = jax.jacfwd(ivp, has_aux=True)(jnp.concatenate([theta[:n_t], x]))
+            V, B = out[0], out[1]
             B_next = B[:, n_t:] / model.residual_scale(q, ld)[:, None]
             p, R = model.pose(y_end)
             X = spatial_twists(model, y_end, eliminate_unknowns(V, B, n_t))
             Xb = body_from_spatial(p, R, X)
             mats = (X[:, :n_q], X[:, n_q : n_q + 6], Xb[:, :n_q], Xb[:, n_q : n_q + 6])
             mats = tuple(jnp.where(ok, a, jnp.nan) for a in mats)
+            if probes is not None:
+                V_pts = eliminate_unknowns(out[2], B, n_t)  # (P, state, n_t)
+                X_pts = jax.vmap(lambda y, v: spatial_twists(model, y, v))(y_pts, V_pts)
+                p_pts = jax.vmap(lambda y: model.pose(y)[0])(y_pts)
+                point_fields = tuple(jnp.where(ok, a, jnp.nan) for a in (
+                    p_pts, X_pts[:, :, :n_q], X_pts[:, :, n_q:]))
         else:
             p, R = model.pose(y_end)  # the distal state of the last Newton evaluation
             mats = (None, None, None, None)
@@ -231,6 +281,9 @@ def realtime_solver(
             converged=ok,
             residual_norm=nrm,
             iterations=its,
+            point_positions=point_fields[0],
+            point_spatial_jacobian=point_fields[1],
+            point_spatial_compliance=point_fields[2],
         )
 
     # No buffer donation: the arguments are a few numbers (nothing to save), and a

@@ -10,7 +10,15 @@ derivatives of the measured pose vector:
 - `"planar"`: $(x, y, \\theta)$, for planar robots such as
   [`ctr_jax.models.planar.PlanarTendonRobot`][] (forces $(F_x, F_y)$);
 - `"position"`: the tip position $(p_x, p_y, p_z)$ (forces $(F_x, F_y, F_z)$), for
-  any robot, e.g. with an electromagnetic tracker at the tip.
+  any robot, e.g. with an electromagnetic tracker at the tip;
+- `"pose"`: the tip position and orientation, $(p, \\phi)$ with $\\phi$ the rotation
+  vector of $R$ ($R = e^{\\hat\\phi}$; a 6-DOF tracker). Orientation differences are
+  taken on the rotation group, $\\log(R_a R_b^T)$ in the base frame, whose rows of
+  $J$ and $C$ are the spatial angular velocities $\\omega$.
+
+Backbone points (`points=` of [`ForceEKF`][]): the positions at given arc lengths (a
+few trackers or FBG stations along the robot) are measured too, with their $J$ and $C$
+from the same forward-mode pass ([`ctr_jax.realtime_solver`][] with `points`).
 
 Uncertainty (eqs. 5.42–5.45): [`pose_covariance`][] gives
 $\\Sigma_p = J\\Sigma_\\tau J^T + C\\Sigma_F C^T$ at the tip and, with `along=True`,
@@ -43,11 +51,12 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ._core.problem import AbstractRobotModel
+from ._lie import exp_so3, log_so3
 from ._load import Load
 from .realtime import realtime_solver
 
-PoseKind = Literal["planar", "position"]
-POSE_KINDS = ("planar", "position")
+PoseKind = Literal["planar", "position", "pose"]
+POSE_KINDS = ("planar", "position", "pose")
 
 
 def _check_kind(kind):
@@ -57,16 +66,47 @@ def _check_kind(kind):
 
 def force_dimension(kind: PoseKind) -> int:
     """Force components estimated for a pose kind: 2 for `"planar"`, 3 for
-    `"position"`."""
+    `"position"` and `"pose"`."""
     _check_kind(kind)
     return 2 if kind == "planar" else 3
 
 
+def pose_dimension(kind: PoseKind) -> int:
+    """Entries of the pose vector: 3 for `"planar"` and `"position"`, 6 for `"pose"`."""
+    _check_kind(kind)
+    return 6 if kind == "pose" else 3
+
+
 def pose_vector(p, R, kind: PoseKind):
-    """The measured pose vector of a tip pose: $(x, y, \\theta)$ or $p$."""
+    """The measured pose vector of a tip pose: $(x, y, \\theta)$, $p$ or $(p, \\phi)$."""
     if kind == "planar":
         return jnp.stack([p[0], p[1], jnp.arctan2(R[1, 0], R[0, 0])])
+    if kind == "pose":
+        return jnp.concatenate([p, log_so3(R)])
     return p
+
+
+def pose_difference(a, b, kind: PoseKind):
+    """$a \\ominus b$ for pose vectors: the plain difference, with the planar angle
+    wrapped to $(-\\pi, \\pi]$ and, for `"pose"`, the orientation part
+    $\\log(e^{\\hat\\phi_a} e^{-\\hat\\phi_b})$ (base frame). Entries after the pose
+    (backbone points) are subtracted."""
+    d = a - b
+    if kind == "planar":
+        return d.at[2].set(jnp.arctan2(jnp.sin(d[2]), jnp.cos(d[2])))
+    if kind == "pose":
+        return d.at[3:6].set(log_so3(exp_so3(a[3:6]) @ exp_so3(b[3:6]).T))
+    return d
+
+
+def pose_shift(a, d, kind: PoseKind):
+    """$a \\oplus d$, the inverse of [`pose_difference`][]:
+    $(a \\oplus d) \\ominus a = d$; the orientation part is
+    $\\log(e^{\\hat d} e^{\\hat\\phi_a})$."""
+    out = a + d
+    if kind == "pose":
+        return out.at[3:6].set(log_so3(exp_so3(d[3:6]) @ exp_so3(a[3:6])))
+    return out
 
 
 def pose_sensitivities(p, spatial_jacobian, spatial_compliance, kind: PoseKind):
@@ -74,12 +114,15 @@ def pose_sensitivities(p, spatial_jacobian, spatial_compliance, kind: PoseKind):
     tip force, from the spatial Jacobian and compliance at a tip at `p`.
 
     Column by column, $\\dot p = v + \\omega \\times p$; for `"planar"` the rows are
-    $(\\dot x, \\dot y, \\omega_z)$ and the force columns $(F_x, F_y)$."""
+    $(\\dot x, \\dot y, \\omega_z)$ and the force columns $(F_x, F_y)$; for `"pose"`
+    $(\\dot p, \\omega)$."""
     def pose_rows(X):
         v, w = X[:3], X[3:]
         dp = v + jnp.cross(w.T, p).T
         if kind == "planar":
             return jnp.stack([dp[0], dp[1], w[2]])
+        if kind == "pose":
+            return jnp.concatenate([dp, w])
         return dp
 
     nf = force_dimension(kind)
@@ -292,7 +335,7 @@ class ForceEKF:
 
     ```python
     ekf = ForceEKF(robot, measurement="planar", measurement_cov=Q)
-    state = ekf.init(z0)                       # z = [pose, actuation] (SI)
+    state = ekf.init(z0)                       # z = [pose, points, actuation] (SI)
     state = ekf.step(state, z)                 # one measurement, compiled
     states = ekf.run(state, zs)                # a sequence, shape (T, len(z))
     ekf.force(state), ekf.force_covariance(state)
@@ -301,18 +344,26 @@ class ForceEKF:
     **Arguments:**
 
     - `model`: the robot; `load`: loads besides the tip force (default none).
-    - `measurement`: `"planar"` ($x, y, \\theta$; forces $F_x, F_y$) or `"position"`
-      (tip position; forces $F_x, F_y, F_z$).
+    - `measurement`: `"planar"` ($x, y, \\theta$; forces $F_x, F_y$), `"position"`
+      (tip position; forces $F_x, F_y, F_z$) or `"pose"` (tip position and rotation
+      vector; forces $F_x, F_y, F_z$).
+    - `points`: arc lengths (m) of backbone points whose positions are measured too
+      (3 entries each, after the tip's pose, in this order); not with `"planar"`, and
+      only for models that take point loads (a node is placed at each).
     - `measurement_cov`: $Q$ of $z = [p, \\tau]$ (SI; default
       [`dissertation_measurement_cov`][] for `"planar"`; required otherwise).
     - `force_prior_cov`: $\\Sigma_F$ of the input distribution (default 100 mN² per
       component, eq. 5.52).
     - `force_process_cov`: `None` for the dissertation's fixed prior, else $W$: the
       force block is carried and grows by $W$ per step.
-    - `iterations`: 1 for the dissertation's EKF; more for the iterated EKF (the
-      prediction relinearised at the updated $[\\tau, F]$, one model solve each:
-      Gauss–Newton on the step's posterior). Large deflections per step (a compliant
-      robot, a precise tracker, a force far from the last estimate) need it.
+    - `iterations`: 1 for the dissertation's EKF; more for the iterated EKF: the
+      prediction relinearised at the updated $[\\tau, F]$, one model solve each, as
+      Levenberg–Marquardt on the step's posterior cost
+      $\\|z - h(\\theta)\\|^2_{Q^{-1}} + \\|\\theta - \\theta_0\\|^2_{\\Sigma_\\theta^{-1}}$
+      (a point that does not lower it is rejected and the damping raised; without
+      rejections this is the Gauss–Newton iterated EKF). Large deflections per step (a
+      compliant robot, a precise tracker, a force far from the last estimate) need
+      it; 8–10 on the tendon prototype, whose axial force is nearly unobservable.
     - `actuation_in_update`: `True` (the dissertation's $H = [I_5, 0]$): the actuation
       measurement is the input mean of $\\tau$ and is used again in the update, which
       counts its noise twice and makes the filter overconfident (3σ coverage 76–94 %
@@ -322,7 +373,7 @@ class ForceEKF:
     """
 
     def __init__(self, model: AbstractRobotModel, load: Load | None = None, *,
-                 measurement: PoseKind = "planar", measurement_cov=None,
+                 measurement: PoseKind = "planar", points=None, measurement_cov=None,
                  force_prior_cov=None, force_process_cov=None, iterations: int = 1,
                  actuation_in_update: bool = True, max_iterations: int = 8):
         _check_kind(measurement)
@@ -333,13 +384,22 @@ class ForceEKF:
         self.model = model
         self.load = Load() if load is None else load
         self.kind = measurement
-        self.num_pose = 3
+        self.points = None
+        if points is not None:
+            if measurement == "planar":
+                raise ValueError("points: backbone points are measured in 3-D; use "
+                                 "measurement='position' or 'pose'")
+            self.points = tuple(float(a) for a in np.atleast_1d(np.asarray(points, float)))
+        num_points = 0 if self.points is None else len(self.points)
+        self.num_tip = pose_dimension(measurement)
+        self.num_pose = self.num_tip + 3 * num_points
         self.num_actuators = model.num_actuators
         self.num_forces = force_dimension(measurement)
         nz = self.num_pose + self.num_actuators
         if measurement_cov is None:
             if measurement != "planar":
-                raise ValueError("measurement_cov: required for measurement='position'")
+                raise ValueError(f"measurement_cov: required for measurement="
+                                 f"{measurement!r}")
             measurement_cov = dissertation_measurement_cov(self.num_actuators)
         self.measurement_cov = _covariance("measurement_cov", measurement_cov, nz,
                                            allow_none=False)
@@ -349,7 +409,8 @@ class ForceEKF:
                                            self.num_forces, allow_none=False)
         self.force_process_cov = (None if force_process_cov is None else _covariance(
             "force_process_cov", force_process_cov, self.num_forces, spd=False))
-        self._solver = realtime_solver(model, self.load, max_iterations=max_iterations)
+        self._solver = realtime_solver(model, self.load, max_iterations=max_iterations,
+                                       points=self.points)
         self._step = jax.jit(self._step_impl)
         self._run = jax.jit(self._run_impl)
 
@@ -373,7 +434,7 @@ class ForceEKF:
         return state.covariance[..., k:, k:]
 
     def pose(self, state: FilterState):
-        """The estimated pose vector."""
+        """The estimated pose vector (and backbone points' positions, if measured)."""
         return state.mean[..., : self.num_pose]
 
     def pose_covariance(self, state: FilterState):
@@ -387,14 +448,35 @@ class ForceEKF:
     def _check_z(self, z, name="z"):
         z = np.asarray(z, float)
         if z.shape[-1:] != (self.num_measurements,):
+            points = "" if self.points is None else f", points ({3 * len(self.points)})"
             raise ValueError(
                 f"{name}: each measurement has {self.num_measurements} entries "
-                f"([pose ({self.num_pose}), actuation ({self.num_actuators})]), got shape "
-                f"{z.shape}"
+                f"([pose ({self.num_tip}){points}, actuation ({self.num_actuators})]), "
+                f"got shape {z.shape}"
             )
         if not np.all(np.isfinite(z)):
             raise ValueError(f"{name}: every entry must be finite")
         return z
+
+    def _measured(self, res):
+        """The predicted measurement rows $h(\\theta)$ and their derivatives
+        $[J, C]$ from one real-time solve."""
+        J, C = pose_sensitivities(res.tip_position, res.spatial_jacobian,
+                                  res.spatial_compliance, self.kind)
+        h = pose_vector(res.tip_position, res.tip_rotation, self.kind)
+        if self.points is not None:
+            nf = self.num_forces
+
+            def rows(p, Js, Cs):
+                Jp, Cp = pose_sensitivities(p, Js, Cs, "position")
+                return Jp, Cp[:, :nf]
+
+            Jp, Cp = jax.vmap(rows)(res.point_positions, res.point_spatial_jacobian,
+                                    res.point_spatial_compliance)
+            J = jnp.concatenate([J, Jp.reshape(-1, J.shape[1])])
+            C = jnp.concatenate([C, Cp.reshape(-1, nf)])
+            h = jnp.concatenate([h, res.point_positions.reshape(-1)])
+        return h, jnp.concatenate([J, C], axis=1)
 
     # --- the filter -----------------------------------------------------------------
 
@@ -432,6 +514,8 @@ class ForceEKF:
 
     def _step_impl(self, state: FilterState, z, Q):
         k, npo, nf = self.num_measurements, self.num_pose, self.num_forces
+        nq = self.num_actuators
+        kind = self.kind
         dtype = state.mean.dtype
         theta0 = jnp.concatenate([z[npo:], state.mean[k:]])  # the input mean of [τ, F]
         if self.force_process_cov is None:
@@ -440,58 +524,92 @@ class ForceEKF:
             S_F = state.covariance[k:, k:] + jnp.asarray(self.force_process_cov, dtype)
         # Input distribution (5.51, 5.52): the measurement and the previous force.
         S_in = jnp.zeros((k + nf, k + nf), dtype).at[:k, :k].set(Q).at[k:, k:].set(S_F)
-        eye = jnp.eye(self.num_actuators + nf, dtype=dtype)
+        eye = jnp.eye(nq + nf, dtype=dtype)
+        # Rows of z used in the update: the pose and the actuation (5.49), or the pose
+        # alone when the actuation measurement is used once (input only).
+        m = k if self.actuation_in_update else npo
+        Qm = Q[:m, :m]
+        cho_Q = jax.scipy.linalg.cho_factor(Qm, lower=True)
+        prior_info = jax.scipy.linalg.cho_solve(
+            jax.scipy.linalg.cho_factor(S_in[npo:, npo:], lower=True), eye)
 
-        def update(theta, unknowns, B):
-            """The prediction (5.48) linearised at θ = [τ, F] and the update (Cholesky
-            solves, Joseph form); θ = the input mean is the dissertation's EKF."""
-            tau, F = theta[: self.num_actuators], theta[self.num_actuators:]
+        def linearise(theta, unknowns, B):
+            """The prediction (5.48) linearised at θ = [τ, F]: the covariance update
+            (Cholesky solves, Joseph form), and for the step the posterior cost
+            $r^T Q^{-1} r + d^T \\Sigma_\\theta^{-1} d$ at θ, its information matrix
+            and its gradient (Gauss-Newton)."""
+            tau, F = theta[:nq], theta[nq:]
             res = self._solver(tau, self._wrench(F), unknowns, B)
-            J, C = pose_sensitivities(res.tip_position, res.spatial_jacobian,
-                                      res.spatial_compliance, self.kind)
-            A = jnp.concatenate([J, C], axis=1)
-            pose = pose_vector(res.tip_position, res.tip_rotation, self.kind)
-            mu_bar = jnp.concatenate([pose + A @ (theta0 - theta), theta0])
+            h, A = self._measured(res)
+            pose_bar = pose_shift(h, A @ (theta0 - theta), kind)
             G = jnp.zeros((k + nf, k + nf), dtype).at[:npo, npo:].set(A)
             G = G.at[npo:, npo:].set(eye)
             S_bar = G @ S_in @ G.T
             S_bar = 0.5 * (S_bar + S_bar.T)
-            innovation = z - mu_bar[:k]  # H = [I, 0] (5.49)
-            if self.kind == "planar":  # the angle's innovation on the circle
-                a = innovation[2]
-                innovation = innovation.at[2].set(jnp.arctan2(jnp.sin(a), jnp.cos(a)))
-            # Rows of z used in the update: the pose and the actuation (5.49), or the
-            # pose alone when the actuation measurement is used once (input only).
-            m = k if self.actuation_in_update else npo
-            Qm = Q[:m, :m]
+            # z ⊖ h(μ̄) with H = [I, 0] (5.49): the angle on the circle, the rotation
+            # on the group.
+            innovation = jnp.concatenate([pose_difference(z[:npo], pose_bar, kind),
+                                          z[npo:] - theta0[:nq]])
             cho = jax.scipy.linalg.cho_factor(S_bar[:m, :m] + Qm, lower=True)
             K = jax.scipy.linalg.cho_solve(cho, S_bar[:m, :]).T  # Σ̄ Hᵀ S⁻¹
-            mean = mu_bar + K @ innovation[:m]
             IKH = jnp.eye(k + nf, dtype=dtype).at[:, :m].add(-K)
             cov = IKH @ S_bar @ IKH.T + K @ Qm @ K.T
-            ok = res.converged & jnp.all(jnp.isfinite(mean)) & jnp.all(jnp.isfinite(cov))
-            return mean, 0.5 * (cov + cov.T), res.unknowns, res.newton_jacobian, ok, \
-                innovation
+            # The same update as Gauss-Newton on the posterior cost in θ (the pose is
+            # h(θ) and carries no information of its own).
+            Am = jnp.concatenate([A, eye[:nq]])[:m]
+            r = jnp.concatenate([pose_difference(z[:npo], h, kind), z[npo:] - tau])[:m]
+            d = theta - theta0
+            Qr = jax.scipy.linalg.cho_solve(cho_Q, jnp.concatenate([r[:, None], Am], 1))
+            info = Am.T @ Qr[:, 1:] + prior_info
+            grad = Am.T @ Qr[:, 0] - prior_info @ d
+            cost = r @ Qr[:, 0] + d @ prior_info @ d
+            ok = res.converged & jnp.all(jnp.isfinite(cov)) & jnp.isfinite(cost)
+            return dict(theta=theta, cost=cost, info=0.5 * (info + info.T), grad=grad,
+                        h=h, A=A, cov=0.5 * (cov + cov.T), unknowns=res.unknowns,
+                        B=res.newton_jacobian, innovation=innovation), ok
+
+        def lm_point(best, lam):
+            """The Levenberg-Marquardt point from the best linearisation: λ = 0 is the
+            Gauss-Newton point, i.e. the (iterated) EKF's update."""
+            H = best["info"] + lam * jnp.diag(jnp.diag(best["info"]))
+            step = jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(H, lower=True),
+                                              best["grad"])
+            return best["theta"] + step
 
         def iterate(carry, _):
-            theta, unknowns, B, ok_all, _, _, _ = carry
-            mean, cov, u, Bn, ok, innov = update(theta, unknowns, B)
-            ok_all = ok_all & ok
-            return (jnp.where(ok, mean[npo:], theta), jnp.where(ok, u, unknowns),
-                    jnp.where(ok, Bn, B), ok_all, mean, cov, innov), None
+            trial, lam, best, u, Bm = carry
+            out, ok = linearise(trial, u, Bm)
+            accept = ok & (out["cost"] < best["cost"])
+            best = jax.tree.map(lambda a, b: jnp.where(accept, a, b), out, best)
+            # Marquardt's rule: a third of λ after a success, four times (from 1e-3)
+            # after a failure.
+            lam = jnp.where(accept, lam / 3.0, jnp.maximum(4.0 * lam, 1e-3))
+            u = jnp.where(ok, out["unknowns"], u)
+            Bm = jnp.where(ok, out["B"], Bm)
+            return (lm_point(best, lam), lam, best, u, Bm), None
 
-        init = (theta0, state.unknowns, state.newton_jacobian, jnp.asarray(True),
-                state.mean, state.covariance, jnp.zeros(k, dtype))
-        (_, unknowns, B, ok, mean, cov, innovation), _ = jax.lax.scan(
-            iterate, init, None, length=self.iterations)
+        nt = nq + nf
+        blank = dict(theta=theta0, cost=jnp.asarray(jnp.inf, dtype),
+                     info=jnp.eye(nt, dtype=dtype), grad=jnp.zeros(nt, dtype),
+                     h=jnp.zeros(npo, dtype), A=jnp.zeros((npo, nt), dtype),
+                     cov=state.covariance, unknowns=state.unknowns,
+                     B=state.newton_jacobian, innovation=jnp.zeros(k, dtype))
+        init = (theta0, jnp.asarray(0.0, dtype), blank, state.unknowns,
+                state.newton_jacobian)
+        (theta, _, best, _, _), _ = jax.lax.scan(iterate, init, None,
+                                                 length=self.iterations)
+        # The pose is h(θ) to first order about the best linearisation.
+        pose = pose_shift(best["h"], best["A"] @ (theta - best["theta"]), kind)
+        mean = jnp.concatenate([pose, theta])
+        ok = jnp.isfinite(best["cost"]) & jnp.all(jnp.isfinite(mean))
         keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
         return FilterState(
             mean=keep(mean, state.mean),
-            covariance=keep(cov, state.covariance),
-            unknowns=keep(unknowns, state.unknowns),
-            newton_jacobian=keep(B, state.newton_jacobian),
+            covariance=keep(best["cov"], state.covariance),
+            unknowns=keep(best["unknowns"], state.unknowns),
+            newton_jacobian=keep(best["B"], state.newton_jacobian),
             converged=ok,
-            innovation=innovation,
+            innovation=best["innovation"],
         )
 
     def _q(self, Q):
@@ -621,6 +739,9 @@ __all__ = [
     "true_poses",
     "mahalanobis_squared",
     "pose_covariance",
+    "pose_difference",
+    "pose_dimension",
     "pose_sensitivities",
+    "pose_shift",
     "pose_vector",
 ]

@@ -286,3 +286,124 @@ def test_sense_command_line(tmp_path, capsys):
     assert "line 2" in capsys.readouterr().err
     assert main(["sense", "planar_prototype", "--measurements", str(path),
                  "--position-sigma", "0"]) == 2
+    capsys.readouterr()
+    assert main(["sense", "planar_prototype", "--measurements", str(path),
+                 "--points", "0.1"]) == 2
+    assert "--points" in capsys.readouterr().err
+    bad.write_text("px,py,pz,rx,ry,q1\n0,0,0,0,0,0\n0,0,0,0,0,0\n")
+    assert main(["sense", "precurved_rod", "--measurement", "pose", "--points", "0.15",
+                 "--measurements", str(bad)]) == 2
+    assert "missing column(s) rz, b1x, b1y, b1z" in capsys.readouterr().err
+
+
+def test_pose_difference_and_shift_are_inverse_on_the_rotation_group():
+    rng = np.random.default_rng(3)
+    a = jnp.asarray(np.concatenate([rng.normal(size=3), 0.8 * rng.normal(size=3), [1.0]]))
+    d = jnp.asarray(np.concatenate([rng.normal(size=3), 0.3 * rng.normal(size=3), [0.5]]))
+    b = sensing.pose_shift(a, d, "pose")
+    np.testing.assert_allclose(sensing.pose_difference(b, a, "pose"), d, atol=1e-12)
+    # The orientation part is the spatial rotation from a to b: R_b = exp(d) R_a.
+    from ctr_jax._lie import exp_so3
+
+    np.testing.assert_allclose(exp_so3(b[3:6]), exp_so3(d[3:6]) @ exp_so3(a[3:6]),
+                               atol=1e-12)
+    # Planar angles wrap: 179° ⊖ (-179°) = -2°.
+    t = np.radians
+    diff = sensing.pose_difference(jnp.array([0.0, 0.0, t(179.0)]),
+                                   jnp.array([0.0, 0.0, t(-179.0)]), "planar")
+    np.testing.assert_allclose(diff[2], t(-2.0), atol=1e-12)
+
+
+def _demo():
+    from ctr_jax._workspace_demo import demo_robot
+
+    model, load, _, _ = demo_robot()
+    return model, load
+
+
+def test_realtime_backbone_points_match_the_tip_and_finite_differences():
+    """`realtime_solver(points=…)`: a point at the tip has the tip's pose, J and C; a
+    mid-point's position, J and C equal central differences of repeated solves."""
+    model, load = _demo()
+    L_rod = 0.3
+    step = ctr_jax.realtime_solver(model, load, points=(0.12, L_rod))
+    q = jnp.asarray([0.006, -0.003])  # tip moments (N m)
+    w = jnp.asarray([0.01, -0.02, 0.005, 0.0, 0.0, 0.0])
+    guess = model.initial_guess(q, load)
+    out = step(q, w, guess)
+    assert bool(out.converged)
+    np.testing.assert_allclose(out.point_positions[1], out.tip_position, atol=1e-14)
+    np.testing.assert_allclose(out.point_spatial_jacobian[1], out.spatial_jacobian,
+                               atol=1e-12)
+    np.testing.assert_allclose(out.point_spatial_compliance[1], out.spatial_compliance,
+                               atol=1e-12)
+
+    def point(qq, ww):
+        res = step(jnp.asarray(qq), jnp.asarray(ww), out.unknowns)
+        assert bool(res.converged)
+        return np.asarray(res.point_positions[0])
+
+    h = 1e-6
+    p0 = np.asarray(out.point_positions[0])
+    Jp, Cp = sensing.pose_sensitivities(p0, out.point_spatial_jacobian[0],
+                                        out.point_spatial_compliance[0], "position")
+    for j in range(2):
+        e = jnp.zeros(2).at[j].set(h)
+        dq = (point(q + e, w) - point(q - e, w)) / (2 * h)
+        np.testing.assert_allclose(Jp[:, j], dq, rtol=1e-6, atol=1e-10)
+    for j in range(3):
+        e = jnp.zeros(6).at[j].set(h)
+        dF = (point(q, w + e) - point(q, w - e)) / (2 * h)
+        np.testing.assert_allclose(Cp[:, j], dF, rtol=1e-6, atol=1e-10)
+    # The point lies on the backbone of the plain solve, at s = 0.12.
+    sol = ctr_jax.solve(model, q, load.with_tip_wrench(w))
+    s = np.asarray(sol.s)
+    i = int(np.argmin(np.abs(s - 0.12)))
+    if abs(s[i] - 0.12) < 1e-12:
+        np.testing.assert_allclose(sol.position[i], p0, atol=1e-9)
+    with pytest.raises(ValueError, match="points"):
+        ctr_jax.realtime_solver(model, load, points=(0.0,))
+    with pytest.raises(ValueError, match="jacobians=True"):
+        ctr_jax.realtime_solver(model, load, points=(0.1,), jacobians=False)
+
+
+def test_pose_and_point_measurements_sharpen_the_3d_estimate():
+    """A 6-DOF tracker at the tip and a position tracker at mid-length: the estimate
+    stays within 4σ of the true force, and each added measurement shrinks its
+    covariance (more information, in the Loewner order)."""
+    model, load = _demo()
+    q = np.array([0.006, -0.003])
+    F = np.array([0.004, -0.002, 0.003])
+    T = 12
+    est = {}
+    for kind, points in (("position", None), ("pose", None), ("pose", (0.15,))):
+        ekf_kind = sensing.ForceEKF(model, load, measurement=kind, points=points,
+                                    measurement_cov=np.diag(
+                                        [1e-10] * 3 + [1e-6] * (3 if kind == "pose" else 0)
+                                        + [1e-10] * (3 if points else 0) + [1e-8] * 2),
+                                    force_prior_cov=0.01**2, force_process_cov=0.0,
+                                    iterations=8, actuation_in_update=False)
+        sol = ctr_jax.solve(model, jnp.asarray(q), load.with_tip_wrench(
+            jnp.concatenate([jnp.asarray(F), jnp.zeros(3)])))
+        truth = [np.asarray(sensing.pose_vector(sol.tip_position, sol.tip_rotation, kind))]
+        if points:
+            step = ctr_jax.realtime_solver(model, load, points=points)
+            res = step(jnp.asarray(q), jnp.concatenate([jnp.asarray(F), jnp.zeros(3)]),
+                       sol.unknowns)
+            truth.append(np.asarray(res.point_positions).reshape(-1))
+        truth = np.concatenate(truth)
+        z = sensing.noisy_measurements(np.tile(truth, (T, 1)), np.tile(q, (T, 1)),
+                                       ekf_kind.measurement_cov, seed=2)
+        states = ekf_kind.run(ekf_kind.init(z[0]), z[1:])
+        assert np.all(np.asarray(states.converged))
+        f = np.asarray(ekf_kind.force(states))[-1]
+        cov = np.asarray(ekf_kind.force_covariance(states))[-1]
+        assert float(sensing.mahalanobis_squared(f - F, cov)) < 16.0
+        est[(kind, points)] = cov
+    c = list(est.values())
+    assert np.min(np.linalg.eigvalsh(c[0] - c[1])) > 0
+    assert np.min(np.linalg.eigvalsh(c[1] - c[2])) > 0
+    with pytest.raises(ValueError, match="points"):
+        sensing.ForceEKF(ROBOT, points=(0.1,))
+    with pytest.raises(ValueError, match=r"pose \(6\), points \(3\), actuation \(2\)"):
+        ekf_kind.step(ekf_kind.init(z[0]), np.zeros(5))
