@@ -104,6 +104,22 @@ def dissertation_weights(num_tubes: int):
     return W0, W1
 
 
+def _unit_damping(model, load, W0, integrator=None):
+    """$\\mathrm{diag}(J^T W_0 J)$ with the body Jacobian at the default actuation: the
+    tracking weight of each actuator's own tip motion (floored at 1e-12 of the largest,
+    so an actuator that moves nothing still gets some damping)."""
+    from .jacobians import jacobians
+
+    options = {} if integrator is None else {"integrator": integrator}
+    jac = jacobians(model, model.default_actuation(), Load() if load is None else load,
+                    **options)
+    if not bool(jac.converged):
+        raise ValueError(f"{type(model).__name__} does not converge at its default "
+                         f"actuation; pass the damping terms yourself")
+    d = jnp.sum(W0[:, None] * jac.body_jacobian**2, axis=0)
+    return jnp.maximum(d, 1e-12 * jnp.max(d))
+
+
 # --- terms ----------------------------------------------------------------------------
 
 
@@ -242,6 +258,12 @@ class ResolvedRates(eqx.Module):
       terms ([`Damping`][], [`JointLimits`][], [`CustomTerm`][]).
     - `snap_tolerance`: absolute tip-displacement mismatch (m) beyond
       `snap_relative` × the predicted displacement that counts as a snap.
+    - `max_tip_step`: the largest tip translation (m) one iteration may ask for, as
+      predicted by $J\\Delta q$ (the DLS step is scaled down to it; default 5 mm, i.e.
+      1.25 m/s at 250 Hz; `None`: no limit). It keeps each step inside the region where
+      the linear prediction, and so the snap guard, is meaningful: after the command
+      has run ahead (refused steps, a clutch), the loop catches up in steps instead
+      of one large jump of the actuators.
     - `integrator`, `newton`: as for [`ctr_jax.solve`][].
 
     [`for_robot`][] builds one with the dissertation's weights.
@@ -253,6 +275,7 @@ class ResolvedRates(eqx.Module):
     terms: tuple
     snap_tolerance: float
     snap_relative: float
+    max_tip_step: float
     solver: Callable = eqx.field(static=True)
 
     def __init__(
@@ -264,6 +287,7 @@ class ResolvedRates(eqx.Module):
         terms=(),
         snap_tolerance: float = 2e-3,
         snap_relative: float = 3.0,
+        max_tip_step: float | None = 5e-3,
         integrator: AbstractIntegrator = ModelDefault(),
         newton: Newton = DEFAULT_NEWTON,
     ):
@@ -273,6 +297,9 @@ class ResolvedRates(eqx.Module):
         self.terms = tuple(terms)
         self.snap_tolerance = snap_tolerance
         self.snap_relative = snap_relative
+        if max_tip_step is not None and not (max_tip_step > 0):
+            raise ValueError(f"max_tip_step must be positive (m) or None, got {max_tip_step!r}")
+        self.max_tip_step = float("inf") if max_tip_step is None else float(max_tip_step)
         self.solver = realtime_solver(model, self.load, integrator=integrator, newton=newton)
 
     @classmethod
@@ -286,16 +313,23 @@ class ResolvedRates(eqx.Module):
 
         With the factor 40 each iteration removes about 1/40 of a translation error (a
         smooth 0.16 s time constant at 250 Hz); `damping=1` halves it per iteration,
-        for offline tracking with few iterations per pose."""
-        n = model.num_actuators
+        for offline tracking with few iterations per pose.
+
+        For other models (tendon tensions, tip moments) there is no published unit
+        equivalence: each actuator is damped by `damping` times the tracking weight of
+        the tip motion it causes, $W_{1,jj} = \\text{damping}\\,(J^T W_0 J)_{jj}$ with
+        the body Jacobian at the model's default actuation (one solve here), so that
+        `damping=1` again halves a tracking error per iteration along one actuator."""
         if hasattr(model, "num_tubes"):
             W0, W1 = dissertation_weights(model.num_tubes)
             W1 = W1 * (damping / 40.0)
+            if position_only:
+                W0 = W0.at[3:].set(0.0)
         else:
             W0, _ = dissertation_weights(0)
-            W1 = damping * 1e6 * jnp.ones(n)
-        if position_only:
-            W0 = W0.at[3:].set(0.0)
+            if position_only:
+                W0 = W0.at[3:].set(0.0)
+            W1 = damping * _unit_damping(model, load, W0, kwargs.get("integrator"))
         terms = kwargs.pop("terms", (Damping(W1), JointLimits(0.25 * W1)))
         return cls(model, load, tracking_weight=W0, terms=terms, **kwargs)
 
@@ -327,13 +361,19 @@ class ResolvedRates(eqx.Module):
         values = tuple(term(self.model, state.q) for term in self.terms)
         dq = dls_step(sol.body_jacobian, xi, self.tracking_weight, values)
         dq = jnp.where(jnp.all(jnp.isfinite(dq)), dq, 0.0)
+        Jv = sol.spatial_jacobian
+
+        def predicted(dq):
+            return Jv[:3] @ dq + jnp.cross(Jv[3:] @ dq, sol.tip_position)
+
+        size = jnp.linalg.norm(predicted(dq))
+        dq = dq * jnp.minimum(1.0, self.max_tip_step / jnp.maximum(size, 1e-300))
         q_new, t = admissible_step(self.model, state.q, dq)
         dq = q_new - state.q
         new = self.solver(q_new, w, sol.unknowns, sol.newton_jacobian)
         # Snap guard: the tip moved as the Jacobian predicts, and the equilibrium kept
         # its stability (no sign change of the shooting Jacobian's determinant).
-        Jv = sol.spatial_jacobian
-        pred = Jv[:3] @ dq + jnp.cross(Jv[3:] @ dq, sol.tip_position)
+        pred = predicted(dq)
         moved = new.tip_position - sol.tip_position
         mismatch = jnp.linalg.norm(moved - pred)
         jumped = mismatch > self.snap_tolerance + self.snap_relative * jnp.linalg.norm(pred)
@@ -363,6 +403,23 @@ class ResolvedRates(eqx.Module):
 
 
 # --- trajectories and teleoperation ----------------------------------------------------
+
+
+def continued_frames(positions, rotations, k: int):
+    """Commanded frames that follow `positions` (T, 3), `rotations` (T, 3, 3) up to
+    index `k - 1` and from there repeat the last increment: $g_i = \\Delta^{i-k+1}
+    g_{k-1}$ with $\\Delta = g_{k-1} g_{k-2}^{-1}$ (a smooth continuation, e.g. of a
+    path past the point where its equilibrium branch ends). Needs $2 \\le k \\le T$."""
+    p = np.asarray(positions, float).copy()
+    R = np.asarray(rotations, float).copy()
+    if not 2 <= k <= p.shape[0]:
+        raise ValueError(f"k = {k}: needs 2 <= k <= {p.shape[0]}")
+    dR = R[k - 1] @ R[k - 2].T
+    dp = p[k - 1] - dR @ p[k - 2]
+    for i in range(k, p.shape[0]):
+        R[i] = dR @ R[i - 1]
+        p[i] = dR @ p[i - 1] + dp
+    return p, R
 
 
 def scale_motion(p_rel, R_rel, factor, *, min_angle: float = 1e-9):
@@ -475,6 +532,7 @@ __all__ = [
     "dissertation_weights",
     "dls_step",
     "pose_error",
+    "continued_frames",
     "scale_motion",
     "teleoperate",
     "track",

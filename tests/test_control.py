@@ -161,3 +161,59 @@ def test_loaded_controller_tracks_under_a_tip_force():
     assert bool(jnp.all(trace.accepted))
     err = np.asarray(trace.position_error)
     assert err[:20].max() < 1.5e-3 and err[-1] < 1e-5, err
+
+
+def test_snap_guard_refuses_the_steps_across_a_fold():
+    """The Table 3.1 robot's inner tube rotated past the fold of 3.2.8 (where the
+    open-loop robot snaps), the loop given the followed branch's tip frames, continued
+    smoothly past the fold: the stable part is tracked, the steps across the fold are
+    refused, and the loop's tip never jumps (no snap), with no NaN command."""
+    from ctr_jax.equilibria import follow_path
+
+    robot = ctr_jax.load_robot("table3_1")
+    angles = -np.radians(np.arange(0.0, 230.0, 2.0))
+    qs = jnp.stack([jnp.array([a, 0.0, 0.0, 0.0]) for a in angles])
+    path = follow_path(robot, qs)
+    assert len(path.snap_indices) == 1
+    k = path.snap_indices[0]
+    assert 180.0 < np.degrees(-angles[k]) < 230.0
+    tips = np.asarray(path.tip_position)
+    open_jump = np.linalg.norm(tips[k] - tips[k - 1])
+    cmd_p, cmd_R = control.continued_frames(path.tip_position,
+                                            path.solutions.tip_rotation, k)
+    np.testing.assert_allclose(cmd_p[: k], tips[: k])
+    ctrl = control.ResolvedRates.for_robot(robot, damping=1.0)
+    state, trace = control.track(ctrl, ctrl.init(qs[0]), cmd_p, cmd_R,
+                                 iterations_per_pose=3)
+    acc = np.asarray(trace.accepted)
+    assert np.all(np.isfinite(np.asarray(trace.q)))
+    assert acc[: k - 2].all(), "the stable part of the path is followed"
+    assert np.asarray(trace.position_error)[: k - 2].max() < 2e-3
+    assert not acc[k - 2 : k + 3].all(), "a step across the fold is refused"
+    loop_step = np.linalg.norm(np.diff(np.asarray(trace.tip_position), axis=0), axis=1)
+    assert open_jump > 0.02 and loop_step.max() < 0.25 * open_jump, (open_jump, loop_step.max())
+
+
+def test_tendon_tensions_stay_non_negative():
+    robot = ctr_jax.load_robot("tendon_prototype")
+    q = jnp.array([0.1, 0.0, 0.5, 0.0, 0.0, 0.2])
+    out, t = control.admissible_step(robot, q, jnp.array([-0.5, 0.3, 0.0, 0.0, 0.1, 0.0]))
+    np.testing.assert_allclose(t, 0.2)
+    np.testing.assert_allclose(out, [0.0, 0.06, 0.5, 0.0, 0.02, 0.2], atol=1e-15)
+    assert bool(robot.is_admissible(out))
+
+
+def test_damping_for_other_models_halves_an_error_along_one_actuator():
+    """For a model without the dissertation's unit equivalence (tip moments of a rod),
+    `for_robot` damps each actuator by the tracking weight of its own tip motion, so
+    with `damping=1` a step asked for one actuator's motion is half of it."""
+    from ctr_jax._workspace_demo import demo_robot
+
+    model, load, _, _ = demo_robot()
+    ctrl = control.ResolvedRates.for_robot(model, load, position_only=True, damping=1.0)
+    state = ctrl.init(model.default_actuation())
+    J = state.solution.body_jacobian
+    xi = 1e-3 * J[:, 0]
+    values = tuple(term(model, state.q) for term in ctrl.terms[:1])  # damping alone
+    dq = control.dls_step(J, xi, ctrl.tracking_weight, values)
+    np.testing.assert_allclose(dq, [0.5e-3, 0.0], rtol=1e-6, atol=1e-12)

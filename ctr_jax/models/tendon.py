@@ -811,6 +811,11 @@ class TendonRobot(AbstractRobotModel):
         """Every tension $\\ge 0$ (traceable; the rule of `check_actuation`)."""
         return jnp.all(q >= 0.0)
 
+    def actuation_constraints(self, q):
+        """$c(q) = -q \\le 0$: tendons only pull (for controllers' limit handling,
+        see [`ctr_jax.control.actuation_constraints`][])."""
+        return -q
+
     def actuation_from_options(self, *, alpha=None, beta=None, tension=None):
         for name, value in (("alpha", alpha), ("beta", beta)):
             if value is not None:
