@@ -342,7 +342,7 @@ def main():
         print(f"loop {name}: " + ", ".join(f"{k} {v:.4g}" for k, v in res.items()),
               flush=True)
     Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
-    print(f"wrote {args.json} and {args.figure}")
+    print(f"wrote {args.json}" + (f" and {args.figure}" if "v" in args.parts else ""))
 
 
 if __name__ == "__main__":
