@@ -200,6 +200,9 @@ def realtime_solver(
             s_break = np.asarray(model.breakpoints(model.default_actuation(), load))
         except ValueError as e:
             raise ValueError(f"points: {e}") from None
+        if np.any(probes > s_break[-1] + 1e-12):
+            raise ValueError(f"points: {probes.tolist()} m: beyond the tip (the robot is "
+                             f"{float(s_break[-1]):.6g} m long at its default actuation)")
         missing = [float(a) for a in probes if not np.any(np.abs(s_break - a) <= 1e-12)]
         if missing:
             raise ValueError(f"points: {type(model).__name__} places no node at "

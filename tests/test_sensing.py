@@ -363,6 +363,8 @@ def test_realtime_backbone_points_match_the_tip_and_finite_differences():
         np.testing.assert_allclose(sol.position[i], p0, atol=1e-9)
     with pytest.raises(ValueError, match="points"):
         ctr_jax.realtime_solver(model, load, points=(0.0,))
+    with pytest.raises(ValueError, match="beyond the tip"):
+        ctr_jax.realtime_solver(model, load, points=(0.5,))
     with pytest.raises(ValueError, match="jacobians=True"):
         ctr_jax.realtime_solver(model, load, points=(0.1,), jacobians=False)
 
