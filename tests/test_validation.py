@@ -34,6 +34,11 @@ def no_solving(monkeypatch):
     (ROD, None, {"tip_force": (1.0, 0.0, 0.0)}, TypeError, "must be a ctr_jax.Load"),
     (ROD, None, cj.Load(tip_force=(np.nan, 0.0, 0.0)), ValueError,
      "load.tip_force = [nan, 0.0, 0.0]: must be finite"),
+    # A point load past the tip used to integrate backwards and report converged.
+    (ROD, None, cj.Load(point_arc_lengths=[5.0], point_forces=[[0.0, 0.1, 0.0]]),
+     ValueError, "point loads must lie on the robot"),
+    (CTR, GOOD_CTR, cj.Load(point_arc_lengths=[0.35], point_forces=[[0.0, 0.1, 0.0]]),
+     ValueError, "point loads must lie on the robot"),
 ])
 def test_solve_refuses(model, q, load, error, phrase):
     with pytest.raises(error) as info:

@@ -112,6 +112,18 @@ def check_inputs(model: AbstractRobotModel, q=None, load=None, guess=None) -> No
                 raise ValueError(
                     f"load.{field.name} = {np.asarray(value).tolist()}: must be finite"
                 )
+    if (load is not None and load.num_point_loads and _is_concrete(load.point_arc_lengths)
+            and (nq == 0 or q is None or _is_concrete(q))):
+        # Point loads must lie on the robot (a load beyond the tip would make the
+        # integration run backwards): its length at this actuation, without them.
+        qq = model.default_actuation() if (nq == 0 or q is None) else jnp.asarray(q, float)
+        length = float(model.breakpoints(qq, Load())[-1])
+        s = np.asarray(load.point_arc_lengths)
+        if np.any((s < 0.0) | (s > length * (1 + 1e-12))):
+            raise ValueError(
+                f"load.point_arc_lengths = {s.tolist()}: point loads must lie on the "
+                f"robot, 0 <= s <= {length:.6g} m (its length at this actuation)"
+            )
     if guess is not None:
         nu = model.num_unknowns
         if tuple(jnp.shape(guess)) != (nu,):
