@@ -212,7 +212,8 @@ def pose_covariance(
       default zero.
     - `force_cov`: $\\Sigma_F$ of the tip force (2 × 2 for `"planar"`, 3 × 3
       otherwise); default zero.
-    - `kind`: `"position"` or `"planar"`.
+    - `kind`: `"position"`, `"planar"` or `"pose"` (rotation rows as spatial angular
+      velocities).
     - `along`: also the position covariance at every node of the backbone.
     - `parameter_cov`: uncertain model parameters, `{field name: covariance}` (a
       top-level array field of the model, e.g. `"bending_stiffness"`; the covariance of
@@ -275,13 +276,25 @@ def _parameter_part(model, q, load, parameter_cov, kind, options):
             raise ValueError(f"parameter_cov: {name!r} is not an array field")
         S = _covariance(f"parameter_cov[{name!r}]", value, int(np.size(theta)), spd=False)
 
-        def pose_of(flat, name=name, theta=theta):
+        def tip_of(flat, name=name, theta=theta):
             m = eqx.tree_at(lambda mm: getattr(mm, name), model,
                             flat.reshape(jnp.shape(theta)))
             sol = solve(m, jnp.asarray(q), load, **solve_options)
-            return pose_vector(sol.tip_position, sol.tip_rotation, kind)
+            return sol.tip_position, sol.tip_rotation
 
-        P = jax.jacfwd(pose_of)(jnp.ravel(theta).astype(float))
+        flat = jnp.ravel(theta).astype(float)
+        (dp, dR), (_, R) = jax.jacfwd(lambda f: (lambda out: (out, out))(tip_of(f)),
+                                      has_aux=True)(flat)
+        # Orientation rows as spatial angular velocities, like J and C:
+        # hat(w) = dR R^T (for "planar", w_z is the angle's derivative).
+        W = jnp.einsum("ijn,kj->ikn", dR, R)
+        w = jnp.stack([W[2, 1], W[0, 2], W[1, 0]])
+        if kind == "pose":
+            P = jnp.concatenate([dp, w])
+        elif kind == "planar":
+            P = jnp.stack([dp[0], dp[1], w[2]])
+        else:
+            P = dp
         total = total + P @ S @ P.T
     return total
 

@@ -107,6 +107,12 @@ def test_parameter_covariance_matches_finite_differences():
     h = 1e-6 * EI
     d = (pose(EI + h) - pose(EI - h)) / (2 * h)
     np.testing.assert_allclose(pc.covariance, var * np.outer(d, d), rtol=1e-6, atol=1e-12)
+    # The same robot measured as a 3-D pose: its (x, y, rotation about z) block is the
+    # planar one, the rotation rows being angular velocities like J's and C's.
+    pose6 = sensing.pose_covariance(ROBOT, q, kind="pose",
+                                    parameter_cov={"bending_stiffness": var})
+    block = np.asarray(pose6.covariance)[np.ix_([0, 1, 5], [0, 1, 5])]
+    np.testing.assert_allclose(block, pc.covariance, rtol=1e-9, atol=1e-15)
     with pytest.raises(ValueError, match="no field"):
         sensing.pose_covariance(ROBOT, q, kind="planar", parameter_cov={"nope": 1.0})
 
