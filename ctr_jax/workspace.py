@@ -231,7 +231,19 @@ def resolve_bounds(model: AbstractRobotModel, bounds=None):
     model's constraints, when lower > upper, or when the shapes are wrong.
     """
     n = model.num_actuators
-    lo_m, hi_m = (np.asarray(b, dtype=float).reshape(n) for b in model.actuation_bounds())
+    try:
+        lo_m, hi_m = (np.asarray(b, dtype=float).reshape(n) for b in model.actuation_bounds())
+    except NotImplementedError:
+        # No box of its own (tendon tensions have no upper limit): the user's bounds,
+        # every one given, and the model's `is_admissible` filter what is sampled.
+        if bounds is None:
+            labels = ", ".join(f"{name} ({unit})" for name, unit in model.actuator_labels())
+            raise ValueError(
+                f"a {type(model).__name__} declares no actuation bounds: give bounds for "
+                f"each of its {n} actuators ({labels}; on the command line --bounds LO HI "
+                f"once per actuator, e.g. --bounds 0 5 for a tension in N)"
+            ) from None
+        lo_m, hi_m = np.full(n, -np.inf), np.full(n, np.inf)
     if bounds is None:
         return lo_m, hi_m, False
     try:
@@ -251,6 +263,12 @@ def resolve_bounds(model: AbstractRobotModel, bounds=None):
     lo, hi = as_array(lo, "lower"), as_array(hi, "upper")
     lo = np.where(np.isnan(lo), lo_m, lo)
     hi = np.where(np.isnan(hi), hi_m, hi)
+    unbounded = np.flatnonzero(~(np.isfinite(lo) & np.isfinite(hi)))
+    if unbounded.size:
+        raise ValueError(
+            f"bounds: actuator {int(unbounded[0])} has no finite bound of its own; give "
+            f"both its lower and upper bound"
+        )
     tol = 1e-12 * np.maximum(1.0, np.maximum(np.abs(lo_m), np.abs(hi_m)))
     for i in range(n):
         if lo[i] > hi[i]:

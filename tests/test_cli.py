@@ -208,6 +208,8 @@ def _corpus(tmp):
         (["workspace", ROBOT, "-n", "10", "--out", str(tmp / "afile")],
          "cannot create the output folder"),
         (["workspace", ROBOT, "-n", "0", "--out", str(tmp / "w")], "must be a positive"),
+        (["workspace", "tendon_prototype", "-n", "10", "--out", str(tmp / "wt")],
+         "declares no actuation bounds"),
         (["sense", "planar_prototype", "--measurements", str(m), "--out",
           str(tmp / "nodir" / "e.csv")], "does not exist"),
         (["sense", "planar_prototype", "--measurements", str(tmp / "none.csv")], "none.csv"),

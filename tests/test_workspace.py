@@ -564,3 +564,18 @@ def test_grid_counts():
     assert math.isclose(
         workspace.draw_actuations(moment_rod(), 9, scheme="grid")[4, 0], 0.0, abs_tol=1e-15
     ), "a 3×3 grid has the centre"
+
+
+def test_a_robot_without_bounds_needs_them_from_the_user():
+    """Tendon tensions have no upper limit: sampling asks for bounds (naming the
+    actuators) instead of a traceback, samples inside the given box, and keeps only
+    admissible tensions."""
+    tendon = load_robot("tendon_prototype")
+    with pytest.raises(ValueError, match=r"declares no actuation bounds.*tension_1 \(N\)"):
+        workspace.draw_actuations(tendon, 4)
+    lo, hi = np.zeros(6), np.full(6, 2.0)
+    with pytest.raises(ValueError, match="actuator 2 has no finite bound"):
+        workspace.resolve_bounds(tendon, (lo, [2.0, 2.0, None, 2.0, 2.0, 2.0]))
+    q = workspace.draw_actuations(tendon, 50, bounds=(lo - 1.0, hi))
+    assert q.shape == (50, 6)
+    assert np.all(q >= 0.0) and np.all(q <= 2.0)
