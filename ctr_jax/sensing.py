@@ -486,8 +486,9 @@ class ForceEKF:
 
             Jp, Cp = jax.vmap(rows)(res.point_positions, res.point_spatial_jacobian,
                                     res.point_spatial_compliance)
-            J = jnp.concatenate([J, Jp.reshape(-1, J.shape[1])])
-            C = jnp.concatenate([C, Cp.reshape(-1, nf)])
+            rows = 3 * len(self.points)  # explicit: a robot may have no actuators
+            J = jnp.concatenate([J, Jp.reshape(rows, J.shape[1])])
+            C = jnp.concatenate([C, Cp.reshape(rows, nf)])
             h = jnp.concatenate([h, res.point_positions.reshape(-1)])
         return h, jnp.concatenate([J, C], axis=1)
 

@@ -215,6 +215,20 @@ def test_position_filter_on_a_precurved_rod_estimates_a_3d_force():
     sigma = np.sqrt(np.diag(cov))
     assert np.all(np.abs(est - F) < 4 * sigma + 1e-9)
     assert np.all(sigma < 0.01)
+    # The same rod (no actuators) with a 6-DOF tracker and a mid-length point.
+    w = jnp.concatenate([jnp.asarray(F), jnp.zeros(3)])
+    sol = ctr_jax.solve(rod, None, Load(tip_force=tuple(F)))
+    res = ctr_jax.realtime_solver(rod, points=(0.15,))(jnp.zeros(0), w, sol.unknowns)
+    truth = np.concatenate([sensing.pose_vector(res.tip_position, res.tip_rotation, "pose"),
+                            np.asarray(res.point_positions).ravel()])
+    Q6 = np.diag([1e-10] * 3 + [1e-6] * 3 + [1e-10] * 3)
+    z6 = sensing.noisy_measurements(np.tile(truth, (12, 1)), np.zeros((12, 0)), Q6, seed=0)
+    ekf6 = sensing.ForceEKF(rod, measurement="pose", points=(0.15,), measurement_cov=Q6,
+                            force_prior_cov=0.01**2, force_process_cov=0.0, iterations=8)
+    states6 = ekf6.run(ekf6.init(z6[0]), z6[1:])
+    est6 = np.asarray(ekf6.force(states6))[-1]
+    cov6 = np.asarray(ekf6.force_covariance(states6))[-1]
+    assert float(sensing.mahalanobis_squared(est6 - F, cov6)) < 16.0
 
 
 def test_bad_inputs_get_clear_errors():
