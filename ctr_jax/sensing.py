@@ -51,7 +51,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ._core.problem import AbstractRobotModel
-from ._lie import exp_so3, log_so3
+from ._lie import exp_so3, log_so3, spatial_twist_from_pose
 from ._load import Load
 from .realtime import realtime_solver
 
@@ -283,18 +283,13 @@ def _parameter_part(model, q, load, parameter_cov, kind, options):
             return sol.tip_position, sol.tip_rotation
 
         flat = jnp.ravel(theta).astype(float)
-        (dp, dR), (_, R) = jax.jacfwd(lambda f: (lambda out: (out, out))(tip_of(f)),
+        (dp, dR), (p, R) = jax.jacfwd(lambda f: (lambda out: (out, out))(tip_of(f)),
                                       has_aux=True)(flat)
-        # Orientation rows as spatial angular velocities, like J and C:
-        # hat(w) = dR R^T (for "planar", w_z is the angle's derivative).
-        W = jnp.einsum("ijn,kj->ikn", dR, R)
-        w = jnp.stack([W[2, 1], W[0, 2], W[1, 0]])
-        if kind == "pose":
-            P = jnp.concatenate([dp, w])
-        elif kind == "planar":
-            P = jnp.stack([dp[0], dp[1], w[2]])
-        else:
-            P = dp
+        # The parameters' columns as spatial twists, turned into pose rows like the
+        # actuation's (orientation rows are angular velocities, as in J and C).
+        X = jax.vmap(lambda a, b: spatial_twist_from_pose(p, R, a, b), in_axes=(1, 2),
+                     out_axes=1)(dp, dR)
+        P, _ = pose_sensitivities(p, X, jnp.zeros((6, 6), X.dtype), kind)
         total = total + P @ S @ P.T
     return total
 
@@ -486,9 +481,9 @@ class ForceEKF:
 
             Jp, Cp = jax.vmap(rows)(res.point_positions, res.point_spatial_jacobian,
                                     res.point_spatial_compliance)
-            rows = 3 * len(self.points)  # explicit: a robot may have no actuators
-            J = jnp.concatenate([J, Jp.reshape(rows, J.shape[1])])
-            C = jnp.concatenate([C, Cp.reshape(rows, nf)])
+            n_rows = 3 * len(self.points)  # explicit: a robot may have no actuators
+            J = jnp.concatenate([J, Jp.reshape(n_rows, J.shape[1])])
+            C = jnp.concatenate([C, Cp.reshape(n_rows, nf)])
             h = jnp.concatenate([h, res.point_positions.reshape(-1)])
         return h, jnp.concatenate([J, C], axis=1)
 
