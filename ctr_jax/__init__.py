@@ -18,7 +18,8 @@ except importlib.metadata.PackageNotFoundError:  # running from a source tree
 # The public names are imported on first use (PEP 562), so that `import ctr_jax` and the
 # command line's `--help` do not pay for importing JAX.
 _SUBMODULES = frozenset(
-    {"analytic", "calibration", "control", "equilibria", "io", "sensing", "workspace"}
+    {"analytic", "calibration", "control", "equilibria", "io", "sensing", "stability",
+     "workspace"}
 )
 _ATTRIBUTES = {
     "lie": ("._lie", None),
@@ -149,5 +150,6 @@ __all__ = [
     "sensing",
     "solve",
     "solve_batch",
+    "stability",
     "workspace",
 ]

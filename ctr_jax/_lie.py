@@ -247,3 +247,18 @@ def rot_z(c, s):
     return jnp.stack(
         [jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]), jnp.stack([zero, zero, one])]
     )
+
+
+def rotation_tangents(R, dR, frame: str = "spatial"):
+    """Angular parts of rotation perturbations: $\\mathrm{vee}(\\delta R\\,R^T)$
+    (`frame="spatial"`) or $\\mathrm{vee}(R^T\\delta R)$ (`"body"`).
+
+    `R` has shape (..., 3, 3) and `dR` (..., 3, 3, k): k perturbations of each
+    rotation; returns shape (..., 3, k)."""
+    if frame == "spatial":
+        W = jnp.einsum("...ijk,...lj->...ilk", dR, R)
+    elif frame == "body":
+        W = jnp.einsum("...ji,...jlk->...ilk", R, dR)
+    else:
+        raise ValueError(f"frame must be 'spatial' or 'body', got {frame!r}")
+    return jnp.stack([W[..., 2, 1, :], W[..., 0, 2, :], W[..., 1, 0, :]], axis=-2)

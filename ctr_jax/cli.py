@@ -62,6 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--nodes", type=_positive_int, default=None,
                        help="RK4 steps per segment (default: the robot's own choice, "
                             "for <= 1 um at the tip)")
+    solve.add_argument("--no-stability", dest="stability", action="store_false",
+                       help="skip the stability classification of the solution "
+                            "(stable / unstable / marginal, by conjugate points)")
 
     jac = sub.add_parser(
         "jacobian", help="Jacobian and compliance matrices of one configuration",
@@ -189,8 +192,14 @@ def cmd_solve(args) -> int:
     model = _load_model(args.robot)
     q = _actuation(model, args)
     load = _load(args)
-    sol = solve(model, q, load, integrator=_integrator(args))
+    integrator = _integrator(args)
+    sol = solve(model, q, load, integrator=integrator)
     out = solution_json(model, sol)
+    if args.stability and out["converged"]:
+        from .stability import stability
+
+        out["stability"] = stability(model, q, load, solution=sol,
+                                     integrator=integrator).to_json()
     if args.json:
         print(json.dumps(out))
     else:
@@ -256,12 +265,24 @@ WRENCH_COLUMNS = ("F_x (N)", "F_y (N)", "F_z (N)", "L_x (N*m)", "L_y (N*m)", "L_
 """Columns of the compliances: the tip wrench [F; L] in the base frame."""
 
 
+def _printable(text: str) -> str:
+    """`text` on one line: control and other unprintable characters (a key in a robot
+    file may hold any) as Python escapes."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 def _print_summary(out):
     print(f"converged: {out['converged']}  (scaled residual {out['residual_norm']:.3g}, "
           f"{out['iterations']} Newton iterations)")
     if out["converged"]:
         p = out["tip_position"]
         print(f"tip position (m): [{p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}]")
+    st = out.get("stability")
+    if st is not None:
+        detail = {"stable": "a local energy minimum",
+                  "unstable": f"{st['index']} unstable direction(s)",
+                  "marginal": f"at a fold or degenerate, margin {st['margin']:.2g}"}
+        print(f"stability: {st['classification']} ({detail[st['classification']]})")
 
 
 PLOT_FORMATS = ("png", "pdf", "svg")
@@ -419,7 +440,7 @@ def main(argv=None) -> int:
             return cmd_sense(args)
         raise AssertionError(args.command)  # pragma: no cover
     except (CliError, RobotFileError) as e:
-        print(f"ctr-jax: error: {e}", file=sys.stderr)
+        print(f"ctr-jax: error: {_printable(str(e))}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
 

@@ -20,7 +20,7 @@ from jaxtyping import Array, Bool, Float
 
 from ._core.integrate import AbstractIntegrator, batched_integrator, resolve_integrator
 from ._core.shooting import Newton
-from ._core.solve import DEFAULT_INTEGRATOR, Solution, solve
+from ._core.solve import DEFAULT_INTEGRATOR, Solution, check_inputs, solve
 from ._load import Load
 
 #: Newton from a guess without falling back to continuation (stays near the guess).
@@ -32,38 +32,60 @@ class Equilibria(NamedTuple):
 
     **Fields:** `solutions`: a [`Solution`][] whose fields have a leading axis, one entry
     per distinct equilibrium, sorted by their first unknown; `residual_norm`: the scaled
-    residual of each (also in `solutions`); `count`: how many.
+    residual of each (also in `solutions`); `count`: how many; `stability`: a
+    [`Stability`][ctr_jax.stability.Stability] per equilibrium (stable, unstable or
+    marginal, with its index), empty when the search was asked not to classify.
     """
 
     solutions: Solution
     residual_norm: Float[Array, " M"]
     count: int
+    stability: tuple = ()
+
+    @property
+    def stable(self) -> list[int]:
+        """Indices of the equilibria classified stable."""
+        return [k for k, st in enumerate(self.stability) if st.stable]
 
 
-def default_guesses(model, num_guesses: int = 64, *, key=0, scale=None):
+def default_guesses(model, num_guesses: int = 64, *, key=0, scale=None, q=None,
+                    load: Load | None = None):
     """Starting guesses for [`find_equilibria`][]: the model's cold guess plus
     `num_guesses - 1` uniform draws.
 
     For concentric-tube models the torsion unknowns $\\tau_i(0)$ are drawn in
     $[-s, s]$ with $s$ = `scale` (default: three times the largest precurvature,
-    1/m) and the bending unknowns of the loaded model start at zero.
+    1/m) and the bending unknowns of the loaded model start at zero. For other models
+    (rods, tendon robots) every unknown is drawn around the model's cold guess at `q`
+    and `load`, within `scale` (default: three times the model's residual scale, e.g.
+    $3EI/\\ell^2$ and $3EI/\\ell$ for a rod's base force and moment) plus the cold
+    guess's own size, so that buckled and other far-away roots are reached.
 
     **Returns:** array of shape (num_guesses, model.num_unknowns).
     """
     nu = model.num_unknowns
-    if scale is None:
-        kappas = [
-            float(jnp.max(jnp.abs(p(jnp.asarray(0.0)))))
-            for p in getattr(model, "precurvatures", ())
-        ]
-        scale = 3.0 * max(kappas + [1.0])
-    n_tor = getattr(model, "num_tubes", nu)
-    draws = jax.random.uniform(
-        jax.random.PRNGKey(key), (num_guesses - 1, n_tor), minval=-scale, maxval=scale
-    )
-    draws = jnp.concatenate([draws, jnp.zeros((num_guesses - 1, nu - n_tor))], axis=1)
-    cold = model.initial_guess(model.default_actuation(), Load())[None]
-    return jnp.concatenate([cold, draws], axis=0)
+    q = model.default_actuation() if q is None else jnp.asarray(q, dtype=jnp.result_type(float))
+    load = Load() if load is None else load
+    cold = model.initial_guess(q, load)
+    k = jax.random.PRNGKey(key)
+    if hasattr(model, "num_tubes"):
+        if scale is None:
+            kappas = [
+                float(jnp.max(jnp.abs(p(jnp.asarray(0.0)))))
+                for p in getattr(model, "precurvatures", ())
+            ]
+            scale = 3.0 * max(kappas + [1.0])
+        n_tor = model.num_tubes
+        draws = jax.random.uniform(k, (num_guesses - 1, n_tor), minval=-scale, maxval=scale)
+        draws = jnp.concatenate([draws, jnp.zeros((num_guesses - 1, nu - n_tor))], axis=1)
+        cold = model.initial_guess(model.default_actuation(), Load())
+    else:
+        if scale is None:
+            scale = 3.0 * jnp.abs(model.residual_scale(q, load)) + jnp.abs(cold)
+        scale = jnp.broadcast_to(jnp.asarray(scale, cold.dtype), (nu,))
+        draws = cold[None, :] + jax.random.uniform(
+            k, (num_guesses - 1, nu), minval=-1.0, maxval=1.0) * scale[None, :]
+    return jnp.concatenate([cold[None], draws.astype(cold.dtype)], axis=0)
 
 
 @eqx.filter_jit
@@ -87,6 +109,7 @@ def find_equilibria(
     tol: float = 1e-6,
     free_space_seeds: bool = True,
     load_steps: int = 16,
+    classify: bool = True,
 ) -> Equilibria:
     """All equilibria of one configuration reachable from a batch of guesses.
 
@@ -98,7 +121,8 @@ def find_equilibria(
 
     **Arguments:**
 
-    - `model`, `q`, `load`: the configuration.
+    - `model`, `q`, `load`: the configuration (`q` may be left out for a robot
+      without actuators).
     - `guesses`: shape (G, model.num_unknowns); default [`default_guesses`][]
       (`num_guesses`, `key`).
     - `integrator`, `newton`: passed to [`solve`][].
@@ -110,19 +134,25 @@ def find_equilibria(
       fraction, each warm-started from the last; a branch that ends at a fold is
       dropped), and add the results to the guesses. Random guesses alone miss loaded
       equilibria that the free-space search finds easily.
+    - `classify`: classify each equilibrium's stability ([`ctr_jax.stability`][]:
+      the conjugate-point test, one dense integration with a tangent per unknown
+      for each).
 
     **Returns:** [`Equilibria`][].
     """
     if isinstance(load_steps, bool) or not isinstance(load_steps, int) or load_steps < 1:
         raise ValueError(f"load_steps must be a positive integer, got {load_steps!r}")
+    check_inputs(model, q, load)
     load = Load() if load is None else load
+    q = model.default_actuation() if q is None else q
     q = jnp.asarray(q, dtype=jnp.result_type(float))
     if guesses is None:
-        guesses = default_guesses(model, num_guesses, key=key)
+        guesses = default_guesses(model, num_guesses, key=key, q=q, load=load)
     guesses = jnp.asarray(guesses, dtype=q.dtype)
     if free_space_seeds and hasattr(model, "unknowns_from_free_space"):
         free = find_equilibria(model.free_space(), q, Load(), num_guesses=num_guesses,
-                               key=key, integrator=integrator, newton=newton, tol=tol)
+                               key=key, integrator=integrator, newton=newton, tol=tol,
+                               classify=False)
         if free.count:
             seeds = jax.vmap(lambda u: model.unknowns_from_free_space(u, q))(
                 free.solutions.unknowns)
@@ -144,7 +174,12 @@ def find_equilibria(
     keep.sort(key=lambda j: tuple(u[j]))
     idx = jnp.asarray(keep, dtype=int)
     unique = jax.tree.map(lambda x: x[idx], sols)
-    return Equilibria(unique, unique.residual_norm, len(keep))
+    classes = ()
+    if classify:
+        from .stability import stability_of_roots
+
+        classes = tuple(stability_of_roots(model, q, load, unique.unknowns, integrator))
+    return Equilibria(unique, unique.residual_norm, len(keep), classes)
 
 
 def _continue_in_load(model, q, load, unknowns, integrator, newton, steps):

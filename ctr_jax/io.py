@@ -118,10 +118,11 @@ def robot_from_dict(data: dict[str, Any], source: str = "<robot>") -> AbstractRo
             f"{source}: type: missing required key (one of {', '.join(ROBOT_TYPES)})"
         )
     kind = data["type"]
-    if kind not in ROBOT_TYPES:
+    if not isinstance(kind, str) or kind not in ROBOT_TYPES:
         raise RobotFileError(
             f"{source}: type = {kind!r}: unknown robot type (one of {', '.join(ROBOT_TYPES)})"
         )
+    _check_magnitudes(data, source)
     module_name, fn_name = ROBOT_TYPES[kind].split(":")
     try:
         module = importlib.import_module(module_name)
@@ -129,7 +130,39 @@ def robot_from_dict(data: dict[str, Any], source: str = "<robot>") -> AbstractRo
         raise RobotFileError(
             f"{source}: type = {kind!r}: this robot type is not available in this version"
         ) from None
-    return getattr(module, fn_name)(data, source)
+    try:
+        return getattr(module, fn_name)(data, source)
+    except RobotFileError:
+        raise
+    except (TypeError, ValueError, KeyError, IndexError, AttributeError, OverflowError,
+            ZeroDivisionError) as e:
+        # The class of every value the schema's own checks did not foresee (a table
+        # where a number belongs, a list of lists, ...): still one line, naming the file.
+        raise RobotFileError(
+            f"{source}: not a valid {kind} robot file: {type(e).__name__}: {e}"
+        ) from None
+
+
+#: Largest magnitude of any number in a robot file (SI units: a Young's modulus is
+#: ~1e11 Pa); beyond it products overflow before any physical check could name the key.
+LARGEST_VALUE = 1e15
+
+
+def _check_magnitudes(data, source, where=""):
+    """Refuse non-finite numbers and numbers beyond [`LARGEST_VALUE`][] anywhere in the
+    file, naming the key."""
+    items = data.items() if isinstance(data, dict) else enumerate(data)
+    for k, v in items:
+        key = f"{where}.{k}" if isinstance(k, str) and where else (
+            str(k) if isinstance(k, str) else f"{where}[{k}]")
+        if isinstance(v, (dict, list)):
+            _check_magnitudes(v, source, key)
+        elif isinstance(v, float) and not math.isfinite(v):
+            raise RobotFileError(f"{source}: {key} = {v}: must be finite")
+        elif isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) > LARGEST_VALUE:
+            raise RobotFileError(
+                f"{source}: {key} = {v:g}: out of range (|value| <= {LARGEST_VALUE:g} in "
+                "SI units)")
 
 
 def base_pose_from_toml(data: dict[str, Any], source: str):

@@ -127,6 +127,30 @@ class AbstractRobotModel(eqx.Module):
 
     # --- hooks with sensible defaults ----------------------------------------------------
 
+    def stability_coordinates(self, s, states, tangents, q: Actuation, load: Load):
+        """The configuration part of state perturbations, for
+        [`ctr_jax.stability`][] (the conjugate-point test of the second variation).
+
+        `s` (nodes,), `states` (nodes, num_states) and `tangents` (nodes, num_states,
+        k): k perturbations of a dense solution. Returns shape (nodes, num_unknowns,
+        k): each perturbation's configuration at every node (positions and rotation
+        angles for a rod, tube angles for concentric tubes), in coordinates dual to
+        the rows of `residual` by virtual work (so the tip compliance they give is
+        symmetric for conservative loads) and in the same order, and, for parts of the
+        robot that end before the tip (a tube end), frozen at their value where they
+        end. Models that do not declare it have no stability report."""
+        raise NotImplementedError(
+            f"{type(self).__name__} declares no stability coordinates"
+        )
+
+    def stability_model(self) -> "AbstractRobotModel":
+        """The model whose equilibrium [`ctr_jax.stability`][] classifies in place of
+        this one. Default: itself. A model with a pointwise constraint that makes the
+        clamped-clamped test degenerate (an inextensible rod: a straight one cannot
+        move its end along its axis) returns its unconstrained counterpart, whose
+        critical loads differ by the constraint's order (here $P/EA$)."""
+        return self
+
     def residual_scale(self, q: Actuation, load: Load) -> Unknowns:
         """Characteristic size of each residual entry; convergence is judged on
         `residual / residual_scale` (dimensionless). Default: ones."""

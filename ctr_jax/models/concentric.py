@@ -43,7 +43,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .._core.problem import AbstractRobotModel, Segment
-from .._lie import rot_z, times_hat, times_hat_rows, transpose_times
+from .._lie import rot_z, rotation_tangents, times_hat, times_hat_rows, transpose_times
 from .._load import Load
 from .concentric_tubes import (
     AbstractPrecurvature,
@@ -723,6 +723,15 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
     def residual(self, y_end, q, load):
         return self.torsional_stiffness * y_end[self._torsion_slice()]
 
+    def stability_coordinates(self, s, states, tangents, q, load):
+        """$\\delta\\psi_i$ (dual to the torsional moments $G_iJ_i\\tau_i$; a tube's angle
+        stays constant beyond its end)."""
+        del s, q, load
+        n = self.num_tubes
+        c, sn = states[:, 12 : 12 + n, None], states[:, 12 + n : 12 + 2 * n, None]
+        dc, ds = tangents[:, 12 : 12 + n, :], tangents[:, 12 + n : 12 + 2 * n, :]
+        return c * ds - sn * dc
+
     def residual_scale(self, q, load):
         return jnp.full(self.num_tubes, self.moment_scale())
 
@@ -1023,6 +1032,28 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
 
     def residual_scale(self, q, load):
         return jnp.full(self.num_tubes + 2, self.moment_scale())
+
+    def stability_coordinates(self, s, states, tangents, q, load):
+        """$[\\delta\\psi_1 \\dots \\delta\\psi_n,\\ \\delta\\phi_x, \\delta\\phi_y]$: each tube's
+        angle about the tangent ($\\psi_i = \\psi_1 + \\theta_i$, $\\delta\\psi_1$ the
+        z part of $\\mathrm{vee}(R_1^T\\delta R_1)$), frozen where the tube ends, and the
+        x, y parts of that body rotation: dual to the residual's torsional moments
+        and body bending moment."""
+        n = self.num_tubes
+        R = states[:, 3:12].reshape(-1, 3, 3)
+        dR = tangents[:, 3:12, :].reshape(tangents.shape[0], 3, 3, -1)
+        phi = rotation_tangents(R, dR, "body")
+        c, sn = self._cos_sin(states.T)
+        c, sn = c.T[:, :, None], sn.T[:, :, None]
+        dc = tangents[:, 17 + n : 17 + 2 * n, :]
+        ds = tangents[:, 17 + 2 * n : 17 + 3 * n, :]
+        psi = phi[:, 2:3, :] + (c * ds - sn * dc)
+        # Beyond its end a tube's angle is the one it ended with.
+        ends = self.tube_ends(q)
+        last = jnp.clip(jnp.sum(s[:, None] <= ends[None, :], axis=0) - 1, 0, s.shape[0] - 1)
+        at_end = psi[last, jnp.arange(n), :]
+        psi = jnp.where((s[:, None] > ends[None, :])[:, :, None], at_end[None], psi)
+        return jnp.concatenate([psi, phi[:, :2, :]], axis=1)
 
     def pose(self, y):
         return y[:3], y[3:12].reshape(3, 3)

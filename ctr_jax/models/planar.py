@@ -141,6 +141,12 @@ class PlanarTendonRobot(AbstractRobotModel):
         del q, load
         return jnp.ones(1) / self.length
 
+    def stability_coordinates(self, s, states, tangents, q, load):
+        """$\\delta\\theta$ (the residual is the tip curvature, $EI$ times the moment
+        dual to θ)."""
+        del s, states, q, load
+        return tangents[:, 2:3, :]
+
     def initial_guess(self, q, load):
         # The base moment of the straight robot: every torque, the tip moment and the
         # tip force's moment about the base.

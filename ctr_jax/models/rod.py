@@ -10,6 +10,7 @@ v^*$; the Kirchhoff rod (eq. 2.16) has $v = v^* = e_3$. The base is clamped at t
 base pose; the distal conditions are $n(\\ell) = F_\\ell$, $m(\\ell) = L_\\ell$.
 """
 
+import dataclasses
 from typing import ClassVar, Literal, NamedTuple
 
 import equinox as eqx
@@ -18,7 +19,14 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .._core.problem import AbstractRobotModel, Segment
-from .._lie import cross, times, times_hat, times_hat_rows, transpose_times
+from .._lie import (
+    cross,
+    rotation_tangents,
+    times,
+    times_hat,
+    times_hat_rows,
+    transpose_times,
+)
 from .._load import Load
 from ._sections import circular_section, shear_modulus_of
 
@@ -260,6 +268,22 @@ class Rod(AbstractRobotModel):
         moment = EI / self.length
         return jnp.concatenate([jnp.full(3, force), jnp.full(3, moment)])
 
+    def stability_model(self) -> "Rod":
+        """The shear-extensible rod (eq. 2.15) with this rod's stiffnesses: the
+        Kirchhoff rod's inextensibility makes the clamped-clamped conjugate-point
+        test degenerate on straight parts (their ends cannot move axially). Critical
+        loads differ by $O(P/EA)$."""
+        if self.shear_extension:
+            return self
+        return dataclasses.replace(self, shear_extension=True)
+
+    def stability_coordinates(self, s, states, tangents, q, load):
+        """$[\\delta p;\\ \\mathrm{vee}(\\delta R\\,R^T)]$, base frame: dual by virtual
+        work to the residual's spatial force and moment about the tip."""
+        R = states[:, 3:12].reshape(-1, 3, 3)
+        dR = tangents[:, 3:12, :].reshape(tangents.shape[0], 3, 3, -1)
+        return jnp.concatenate([tangents[:, :3, :], rotation_tangents(R, dR)], axis=1)
+
     def describe(self) -> dict:
         return {
             "type": "Rod",
@@ -277,12 +301,14 @@ class Rod(AbstractRobotModel):
         return y[:3], y[3:12].reshape(3, 3)
 
     def default_integrator(self):
-        """20 RK4 steps per segment: ≤ 0.6 µm max tip error on the built-in rods up to
-        a tip load of $PL^2/EI = 10$ against RK4 at 256 steps (`benchmarks/accuracy.py`;
-        16 steps gave 1.1 µm)."""
+        """32 RK4 steps per segment: ≤ 1 µm max tip error on the built-in rods up to
+        a transverse tip load of $PL^2/EI = 10$ (20 steps: 0.6 µm) and on the buckled
+        cantilever beyond its Euler load (a tip turned by ~130°; 20 steps: 3.0 µm,
+        32: 0.45 µm by the $h^4$ rule, `tests/test_stability.py` against the elastica),
+        against RK4 at 256 steps (`benchmarks/accuracy.py`)."""
         from .._core.integrate import FixedStep
 
-        return FixedStep(steps_per_segment=20)
+        return FixedStep(steps_per_segment=32)
 
     # --- outputs ---------------------------------------------------------------------------
 

@@ -735,6 +735,18 @@ class TendonRobot(AbstractRobotModel):
     def residual_scale(self, q, load):
         return self.backbone.residual_scale(q, load)
 
+    def stability_model(self) -> "TendonRobot":
+        """The same robot on the backbone's [`Rod.stability_model`][] (shear and
+        extension)."""
+        backbone = self.backbone.stability_model()
+        if backbone is self.backbone:
+            return self
+        return eqx.tree_at(lambda r: r.backbone, self, backbone)
+
+    def stability_coordinates(self, s, states, tangents, q, load):
+        """The backbone's pose perturbations (see [`Rod`][])."""
+        return self.backbone.stability_coordinates(s, states, tangents, q, load)
+
     def pose(self, y):
         return self.backbone.pose(y)
 
