@@ -106,9 +106,20 @@ class _Data(eqx.Module):
     scale: jax.Array
 
 
-def _stability_data(model, q, load, unknowns, integrator) -> _Data:
+def _stability_data(model, q, load, unknowns, integrator, refine: int = 0) -> _Data:
     """Everything the classification needs, from one dense integration and its
-    forward-mode tangents along every unknown (vmappable over `unknowns`)."""
+    forward-mode tangents along every unknown (vmappable over `unknowns`). With
+    `refine` > 0, first that many Gauss–Newton steps on `model`'s own residual (least
+    squares, so that a singular shooting Jacobian, at a degenerate root, is no
+    obstacle): for a counterpart model linearised near, not at, its equilibrium."""
+    scale = model.residual_scale(q, load)
+
+    def scaled_residual(u):
+        return model.residual(integrate(model, integrator, u, q, load)[0], q, load) / scale
+
+    for _ in range(refine):
+        r, J = scaled_residual(unknowns), jax.jacfwd(scaled_residual)(unknowns)
+        unknowns = unknowns - jnp.linalg.lstsq(J, r)[0]
 
     def dense(u):
         y_end, s, states = integrate(model, integrator, u, q, load, dense=True)
@@ -122,20 +133,13 @@ def _stability_data(model, q, load, unknowns, integrator) -> _Data:
     residual_jacobian = jax.jacfwd(lambda y: model.residual(y, q, load))(y_end)
     shooting = residual_jacobian @ d_end
     compliance = jnp.linalg.solve(shooting.T, zeta[-1].T).T  # zeta(L) N^-1
-    return _Data(s, sign, log_det, compliance, shooting, model.residual_scale(q, load))
+    return _Data(s, sign, log_det, compliance, shooting, scale)
 
 
 @eqx.filter_jit
-def _stability_roots(model, q, load, unknowns, integrator):
-    return jax.vmap(lambda u: _stability_data(model, q, load, u, integrator))(unknowns)
-
-
-@eqx.filter_jit
-def _solve_roots(model, q, load, unknowns, integrator):
-    from .equilibria import LOCAL_NEWTON
-
-    return jax.vmap(lambda u: solve(model, q, load, guess=u, integrator=integrator,
-                                    newton=LOCAL_NEWTON, check=False))(unknowns)
+def _stability_roots(model, q, load, unknowns, integrator, refine=0):
+    return jax.vmap(lambda u: _stability_data(model, q, load, u, integrator, refine))(
+        unknowns)
 
 
 def _classify(data, marginal_tol: float) -> Stability:
@@ -221,17 +225,14 @@ def stability_of_roots(model, q, load, unknowns, integrator=DEFAULT_INTEGRATOR,
     if unknowns.shape[0] == 0:
         return []
     unknowns = jnp.asarray(unknowns)
+    # A counterpart model (`stability_model`) has its equilibrium within the
+    # constraint's order (P/EA for an inextensible rod) of this one: three Gauss-Newton
+    # steps inside the same program reach it (a separate solver would cost a second
+    # compiled program; linearising without them turned the neutral direction of a
+    # round rod's buckled equilibria slightly unstable).
     target = model.stability_model()
-    if target is not model:
-        # The same equilibrium of the counterpart model (a Newton step or two away).
-        sols = _solve_roots(target, q, load, unknowns, integrator)
-        if not bool(jnp.all(sols.converged)):
-            raise ValueError(
-                f"stability: {type(target).__name__}.stability_model() has no "
-                "equilibrium near this one"
-            )
-        unknowns, model = sols.unknowns, target
-    data = _stability_roots(model, q, load, unknowns, integrator)
+    data = _stability_roots(target, q, load, unknowns, integrator,
+                            refine=0 if target is model else 3)
     return [_classify(jax.tree.map(lambda x: x[k], data), marginal_tol)
             for k in range(unknowns.shape[0])]
 

@@ -317,3 +317,19 @@ def test_plot_draws_markers_and_the_tip_force():
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert {"base", "tip", "tip force 0.0707 N"} <= set(labels)
     assert "[" not in fig._suptitle.get_text(), "no NumPy array printing in the title"
+
+
+def test_solve_reports_stability(capsys):
+    """A straight cantilever compressed beyond Euler's load π²EI/4L² still solves, and
+    the solve says it is unstable (two bending planes); below the load it is stable."""
+    EI = 200e9 * np.pi * (2e-3) ** 4 / 64
+    P = np.pi**2 * EI / (4 * 0.5**2)
+    code = main(["solve", ROBOT, "--tip-force", "0", "0", str(-1.2 * P), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["converged"]
+    assert out["stability"]["classification"] == "unstable"
+    assert out["stability"]["index"] == 2
+    assert main(["solve", ROBOT, "--tip-force", "0", "0", str(-0.8 * P)]) == 0
+    assert "stability: stable" in capsys.readouterr().out
+    assert main(["solve", ROBOT, "--no-stability", "--json"]) == 0
+    assert "stability" not in json.loads(capsys.readouterr().out)

@@ -164,16 +164,20 @@ def test_every_built_in_robot_at_rest_is_stable():
 
 
 def test_a_tendon_robot_buckles_under_a_compressive_tip_load():
+    # The point-moment model (4.2.8): the same backbone coordinates as the coupled
+    # model, and a seventh of its compile time.
     backbone = cj.Rod.from_material(0.3, 1e-3, 60e9, poisson_ratio=0.3, model="cosserat")
-    robot = cj.TendonRobot(backbone, [cj.StraightRoute((1e-3, 0.0))])
+    robot = cj.TendonRobot(backbone, [cj.StraightRoute((1e-3, 0.0))],
+                           tendon_model="point_moment")
     EI_t = float(backbone.bending_torsion_stiffness[0])
     P = math.pi**2 * EI_t / (4 * 0.3**2)
     q = jnp.zeros(1)
     integ = cj.FixedStep(steps_per_segment=16)
+    st = stability(robot, q, cj.Load(tip_force=(0.0, 0.0, -0.98 * P)), integrator=integ)
+    assert st.classification == "stable"
     st = stability(robot, q, cj.Load(tip_force=(0.0, 0.0, -1.02 * P)), integrator=integ)
     assert st.classification == "unstable" and st.index == 2
-    # Tension pulls the tip towards the base without a net load on the free end: a
-    # tendon never buckles the robot it is routed through (here 5 × P_Euler).
+    # A tension bends the robot (the tendon is off-axis) and leaves it stable.
     st = stability(robot, jnp.array([5 * P]), integrator=integ)
     assert st.classification == "stable", st
 

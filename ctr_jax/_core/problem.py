@@ -148,7 +148,8 @@ class AbstractRobotModel(eqx.Module):
         this one. Default: itself. A model with a pointwise constraint that makes the
         clamped-clamped test degenerate (an inextensible rod: a straight one cannot
         move its end along its axis) returns its unconstrained counterpart, whose
-        critical loads differ by the constraint's order (here $P/EA$)."""
+        critical loads differ by the constraint's order (here $P/EA$). It is
+        linearised at this model's unknowns (which must mean the same in both)."""
         return self
 
     def residual_scale(self, q: Actuation, load: Load) -> Unknowns:

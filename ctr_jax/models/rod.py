@@ -271,8 +271,8 @@ class Rod(AbstractRobotModel):
     def stability_model(self) -> "Rod":
         """The shear-extensible rod (eq. 2.15) with this rod's stiffnesses: the
         Kirchhoff rod's inextensibility makes the clamped-clamped conjugate-point
-        test degenerate on straight parts (their ends cannot move axially). Critical
-        loads differ by $O(P/EA)$."""
+        test degenerate on straight parts (their ends cannot move axially). Both take
+        the base wrench as unknowns; critical loads differ by $O(P/EA)$."""
         if self.shear_extension:
             return self
         return dataclasses.replace(self, shear_extension=True)
