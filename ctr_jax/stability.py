@@ -117,16 +117,20 @@ def _stability_data(model, q, load, unknowns, integrator, refine: int = 0) -> _D
     def scaled_residual(u):
         return model.residual(integrate(model, integrator, u, q, load)[0], q, load) / scale
 
-    for _ in range(refine):
-        r, J = scaled_residual(unknowns), jax.jacfwd(scaled_residual)(unknowns)
-        unknowns = unknowns - jnp.linalg.lstsq(J, r)[0]
+    def gauss_newton(_, u):
+        # The residual and its Jacobian from one trace of the integration.
+        J, r = jax.jacfwd(lambda x: (scaled_residual(x),) * 2, has_aux=True)(u)
+        return u - jnp.linalg.lstsq(J, r)[0]
+
+    if refine:  # one traced copy of the step, however many
+        unknowns = jax.lax.fori_loop(0, refine, gauss_newton, unknowns)
 
     def dense(u):
         y_end, s, states = integrate(model, integrator, u, q, load, dense=True)
-        return (states, y_end), s
+        return (states, y_end), (states, y_end, s)
 
-    (states, y_end), s = dense(unknowns)
-    d_states, d_end = jax.jacfwd(lambda u: dense(u)[0])(unknowns)
+    # Tangents and the primal solution from one trace of the integration.
+    (d_states, d_end), (states, y_end, s) = jax.jacfwd(dense, has_aux=True)(unknowns)
     # Configuration perturbation of each clamped-base Jacobi field at every node.
     zeta = model.stability_coordinates(s, states, d_states, q, load)
     sign, log_det = jnp.linalg.slogdet(zeta)
