@@ -18,8 +18,8 @@ except importlib.metadata.PackageNotFoundError:  # running from a source tree
 # The public names are imported on first use (PEP 562), so that `import ctr_jax` and the
 # command line's `--help` do not pay for importing JAX.
 _SUBMODULES = frozenset(
-    {"analytic", "calibration", "control", "equilibria", "io", "sensing", "stability",
-     "workspace"}
+    {"analytic", "calibration", "control", "dynamics", "equilibria", "io", "sensing",
+     "stability", "workspace"}
 )
 _ATTRIBUTES = {
     "lie": ("._lie", None),
@@ -135,6 +135,7 @@ __all__ = [
     "check_inputs",
     "control",
     "concentric_tube_robot",
+    "dynamics",
     "enable_compilation_cache",
     "equilibria",
     "find_equilibria",

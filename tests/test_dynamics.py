@@ -1,0 +1,119 @@
+"""Rod dynamics (4.3) by implicit time steps through the static core, against
+Euler–Bernoulli's natural frequencies, the static model and finite differences."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctr_jax as cj
+from ctr_jax.dynamics import BDFAlpha, DynamicRod, simulate
+
+# The cantilever of robots/cantilever.toml as a Cosserat rod of steel.
+DYN = DynamicRod.from_material(0.5, 2e-3, 200e9, 7800.0, poisson_ratio=0.3)
+TIP = cj.Load(tip_force=(0.01, 0.0, 0.0))
+
+
+def _peak(x, dt, f0):
+    """The spectral peak near f0 (Hann window, zero padding, parabolic interpolation)."""
+    x = x - x.mean()
+    n = x.size
+    F = np.abs(np.fft.rfft(x * np.hanning(n), 16 * n))
+    fr = np.fft.rfftfreq(16 * n, dt)
+    band = (fr > 0.7 * f0) & (fr < 1.3 * f0)
+    i = int(np.argmax(np.where(band, F, 0.0)))
+    a, b, c = np.log(F[i - 1 : i + 2])
+    return fr[i] + 0.5 * (a - c) / (a - 2 * b + c) * (fr[1] - fr[0])
+
+
+def test_bdf_alpha_coefficients():
+    for alpha in (0.0, -0.3, -0.5):
+        s = BDFAlpha(1e-3, alpha)
+        # Exact for linear functions of time: y = t gives y_t = 1 from y(0), y(-dt), y(-2dt).
+        assert math.isclose(s.c0 + s.c1 + s.c2, 0.0, abs_tol=1e-9)
+        assert math.isclose(-s.c1 * 1e-3 - 2 * s.c2 * 1e-3 + s.d1, 1.0, rel_tol=1e-12)
+    trapezoid = BDFAlpha(1e-3, -0.5)
+    assert trapezoid.c2 == 0.0 and trapezoid.d1 == -1.0
+    with pytest.raises(ValueError, match="alpha"):
+        BDFAlpha(1e-3, 0.2)
+    with pytest.raises(ValueError, match="dt"):
+        BDFAlpha(0.0)
+
+
+def test_free_vibration_matches_euler_bernoulli_frequencies():
+    """Released from the static shape under a small tip force: the tip trace's spectrum
+    peaks at the first two clamped-free frequencies (5.67 Hz, 35.5 Hz) within 1 %."""
+    dt = 7e-4
+    tr = simulate(DYN, duration=2.0, dt=dt, initial_load=TIP, alpha=-0.3)
+    assert bool(np.all(tr.converged)), f"{np.sum(~np.asarray(tr.converged))} steps failed"
+    x = np.asarray(tr.tip_position[:, 0])
+    for f_eb in DYN.natural_frequencies(2):
+        f = _peak(x, dt, f_eb)
+        assert abs(f / f_eb - 1) < 0.01, (f, f_eb)
+    # The initial state is the static solution on the same grid.
+    static = cj.solve(DYN.rod, None, TIP)
+    np.testing.assert_allclose(tr.tip_position[0], static.tip_position, atol=2e-6)
+    # No damping: BDF-α's numerical damping only; the energy stays within 5 % of its
+    # initial value (mostly the second mode's, which BDF-α damps first).
+    E = np.asarray(tr.total_energy[1:])
+    assert np.all(np.abs(E - E[0]) < 0.05 * abs(E[0]))
+
+
+def test_damped_rod_settles_to_the_static_solution():
+    """A tip force applied suddenly to a Kelvin–Voigt damped rod: the motion settles on
+    the static equilibrium of the same grid, and within the grid's discretisation of the
+    static model's."""
+    dyn = DynamicRod.from_material(0.5, 2e-3, 200e9, 7800.0, poisson_ratio=0.3,
+                                   viscosity=2e9, gravity=(0.0, -9.81, 0.0))
+    tr = simulate(dyn, duration=1.5, dt=2e-3, load=TIP, alpha=0.0)
+    assert bool(np.all(tr.converged))
+    settled = np.asarray(tr.tip_position[-1])
+    # Overshoot first (a dynamic response), then rest.
+    x = np.asarray(tr.tip_position[:, 0])
+    static = cj.solve(dyn.rod, None, TIP)
+    assert x.max() > float(static.tip_position[0]) * 1.05
+    assert float(np.linalg.norm(tr.velocity[-1], axis=-1).max()) < 1e-4  # from ~0.1 m/s
+    np.testing.assert_allclose(settled, static.tip_position, atol=1e-5)
+    fine = simulate(dyn, duration=1.5, dt=2e-3, load=TIP, alpha=0.0, steps=80)
+    # The grid's own error halves twice as the steps double (second order).
+    e40 = np.linalg.norm(settled - static.tip_position)
+    e80 = np.linalg.norm(np.asarray(fine.tip_position[-1]) - static.tip_position)
+    assert e80 < 0.35 * e40, (e40, e80)
+
+
+def test_trajectory_gradient_matches_finite_differences():
+    """d(tip x at 20 ms)/d(tip force) through every implicit step (forward mode: one
+    parameter; reverse mode works too, at several times the compile time)."""
+
+    def tip_x(fx):
+        tr = simulate(DYN, duration=0.02, dt=1e-3, load=cj.Load(tip_force=jnp.stack(
+            [fx, jnp.zeros_like(fx), jnp.zeros_like(fx)])))
+        return tr.tip_position[-1, 0]
+
+    g = jax.jacfwd(tip_x)(jnp.asarray(0.01))
+    h = 1e-4
+    fd = (tip_x(jnp.asarray(0.01 + h)) - tip_x(jnp.asarray(0.01 - h))) / (2 * h)
+    assert float(g) > 0
+    np.testing.assert_allclose(float(g), float(fd), rtol=1e-5)
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(ValueError, match="density"):
+        DynamicRod.from_material(0.5, 2e-3, 200e9, -1.0, poisson_ratio=0.3)
+    with pytest.raises(ValueError, match="steps"):
+        simulate(DYN, duration=0.01, dt=1e-3, steps=1)
+    with pytest.raises(ValueError, match="shorter than one step"):
+        simulate(DYN, duration=1e-4, dt=1e-3)
+    with pytest.raises(TypeError, match="Load"):
+        simulate(DYN, duration=0.01, dt=1e-3, load="up")
+
+
+def test_a_step_too_small_for_shooting_is_refused():
+    from ctr_jax.dynamics import BDFAlpha, min_time_step, shooting_length_ratio
+
+    dt = min_time_step(DYN)
+    assert math.isclose(shooting_length_ratio(DYN, BDFAlpha(dt)), 16.0, rel_tol=1e-9)
+    with pytest.raises(ValueError, match="too small for shooting"):
+        simulate(DYN, duration=0.01, dt=0.9 * dt)
