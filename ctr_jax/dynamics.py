@@ -44,7 +44,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool, Float, Int
 
 from ._core.integrate import FixedStep
 from ._core.problem import AbstractRobotModel, Segment
@@ -343,7 +343,7 @@ class Trajectory(NamedTuple):
     elastic_energy: Float[Array, " K"]
     potential_energy: Float[Array, " K"]
     converged: Bool[Array, " K"]
-    iterations: Float[Array, " K"]
+    iterations: Int[Array, " K"]
     residual_norm: Float[Array, " K"]
 
     @property
