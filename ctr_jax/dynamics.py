@@ -52,7 +52,7 @@ from ._core.shooting import Newton
 from ._core.solve import solve
 from ._lie import cross, hat, transpose_times
 from ._load import Load
-from .models._sections import circular_section, shear_modulus_of
+from .models._sections import circular_section
 from .models.rod import Rod
 
 #: Newton for a time step: warm-started from the last step, no continuation.
@@ -159,11 +159,10 @@ class DynamicRod(eqx.Module):
         area, second_moment = circular_section(outer_diameter, inner_diameter)
         g = jnp.asarray(gravity, dtype=jnp.result_type(float))
         sections = None if not any(curvature) else [(length, tuple(curvature))]
-        G = shear_modulus_of(jnp.asarray(youngs_modulus, float), shear_modulus, poisson_ratio)
         rod = Rod.from_material(
             length, outer_diameter, youngs_modulus, inner_diameter=inner_diameter,
-            shear_modulus=float(G), model=model, weight_per_length=density * area * g,
-            sections=sections,
+            shear_modulus=shear_modulus, poisson_ratio=poisson_ratio, model=model,
+            weight_per_length=density * area * g, sections=sections,
         )
         J = jnp.stack([second_moment, second_moment, 2.0 * second_moment])
         return cls(
@@ -295,29 +294,25 @@ class _RodStep(AbstractRobotModel):
         return FixedStep(solver=diffrax.Midpoint(), steps_per_segment=self.steps)
 
 
-def _with_load(step: _RodStep, load: Load):
-    """A function of the dense states at the N + 1 nodes returning $[v, u, q,
-    \\omega]$ at every grid point (2N + 1, 12) and the states there: the half-nodes are
-    the midpoint rule's own stage states, $y_k + \\frac h2 f(s_k, y_k)$."""
+def _grid_values(step: _RodStep, load: Load, states):
+    """$[v, u, q, \\omega]$ at every grid point (2N + 1, 12), and the states there, from
+    the dense states at the N + 1 nodes: the half-nodes are the midpoint rule's own
+    stage states, $y_k + \\frac h2 f(s_k, y_k)$."""
+    L = step.dyn.rod.length
+    h = L / step.steps
+    s_nodes = jnp.arange(step.steps + 1) * h
+    seg = Segment(0, jnp.zeros((), L.dtype), L)
+    f = jax.vmap(lambda s, y: step.vector_field(s, y, None, load, seg))
+    mids = states[:-1] + 0.5 * h * f(s_nodes[:-1], states[:-1])
+    ys = jnp.zeros((2 * step.steps + 1, 24), states.dtype)
+    ys = ys.at[0::2].set(states).at[1::2].set(mids)
+    s_all = jnp.arange(2 * step.steps + 1) * (0.5 * h)
 
-    def grid(states):
-        L = step.dyn.rod.length
-        h = L / step.steps
-        s_nodes = jnp.arange(step.steps + 1) * h
-        seg = Segment(0, jnp.zeros((), L.dtype), L)
-        f = jax.vmap(lambda s, y: step.vector_field(s, y, None, load, seg))
-        mids = states[:-1] + 0.5 * h * f(s_nodes[:-1], states[:-1])
-        ys = jnp.zeros((2 * step.steps + 1, 24), states.dtype)
-        ys = ys.at[0::2].set(states).at[1::2].set(mids)
-        s_all = jnp.arange(2 * step.steps + 1) * (0.5 * h)
+    def values(s, y):
+        v, u, q, w, *_ = step.kinematics(s, y)
+        return jnp.concatenate([v, u, q, w])
 
-        def values(s, y):
-            v, u, q, w, *_ = step.kinematics(s, y)
-            return jnp.concatenate([v, u, q, w])
-
-        return jax.vmap(values)(s_all, ys), ys
-
-    return grid
+    return jax.vmap(values)(s_all, ys), ys
 
 
 class Trajectory(NamedTuple):
@@ -474,7 +469,7 @@ def _simulate(dyn, scheme, loads, initial_load, steps, newton, times):
     # t = 0: the static equilibrium on the same grid (no rates, no history).
     static = _RodStep(dyn, jnp.zeros((), dtype), jnp.zeros((G, 12), dtype), steps)
     sol0 = solve(static, None, initial_load, check=False)
-    vals0, ys0 = _with_load(static, initial_load)(sol0.states)
+    vals0, ys0 = _grid_values(static, initial_load, sol0.states)
 
     def record(step, sol, vals, ys, load):
         kin, ela, pot = _energies(step, vals, ys, load)
@@ -495,7 +490,7 @@ def _simulate(dyn, scheme, loads, initial_load, steps, newton, times):
         sol = jax.lax.cond(
             sol.converged, lambda: sol,
             lambda: solve(step, None, load, guess=u1, newton=newton, check=False))
-        vals, ys = _with_load(step, load)(sol.states)
+        vals, ys = _grid_values(step, load, sol.states)
         yt = scheme.c0 * vals + history
         return (vals, y1, yt, sol.unknowns, u1), record(step, sol, vals, ys, load)
 

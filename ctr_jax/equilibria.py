@@ -66,7 +66,6 @@ def default_guesses(model, num_guesses: int = 64, *, key=0, scale=None, q=None,
     nu = model.num_unknowns
     q = model.default_actuation() if q is None else jnp.asarray(q, dtype=jnp.result_type(float))
     load = Load() if load is None else load
-    cold = model.initial_guess(q, load)
     k = jax.random.PRNGKey(key)
     if hasattr(model, "num_tubes"):
         if scale is None:
@@ -80,6 +79,7 @@ def default_guesses(model, num_guesses: int = 64, *, key=0, scale=None, q=None,
         draws = jnp.concatenate([draws, jnp.zeros((num_guesses - 1, nu - n_tor))], axis=1)
         cold = model.initial_guess(model.default_actuation(), Load())
     else:
+        cold = model.initial_guess(q, load)
         if scale is None:
             scale = 3.0 * jnp.abs(model.residual_scale(q, load)) + jnp.abs(cold)
         scale = jnp.broadcast_to(jnp.asarray(scale, cold.dtype), (nu,))

@@ -153,8 +153,10 @@ def _check_magnitudes(data, source, where=""):
     file, naming the key."""
     items = data.items() if isinstance(data, dict) else enumerate(data)
     for k, v in items:
-        key = f"{where}.{k}" if isinstance(k, str) and where else (
-            str(k) if isinstance(k, str) else f"{where}[{k}]")
+        if not isinstance(k, str):  # a list entry
+            key = f"{where}[{k}]"
+        else:
+            key = f"{where}.{k}" if where else k
         if isinstance(v, (dict, list)):
             _check_magnitudes(v, source, key)
         elif isinstance(v, float) and not math.isfinite(v):
