@@ -89,12 +89,14 @@ def build_parser() -> argparse.ArgumentParser:
     jac.add_argument("--json", action="store_true", help="print one JSON object")
 
     from ._sense_cli import add_sense_parser
+    from ._simulate_cli import add_simulate_parser
     from ._track_cli import add_track_parser
     from ._workspace_cli import add_workspace_parser
 
     add_workspace_parser(sub)
     add_sense_parser(sub)
     add_track_parser(sub)
+    add_simulate_parser(sub)
 
     sub.add_parser("robots", help="list the built-in robots",
                    description="List the robot files shipped with ctr-jax, one line each "
@@ -434,6 +436,10 @@ def main(argv=None) -> int:
             from ._track_cli import cmd_track
 
             return cmd_track(args)
+        if args.command == "simulate":
+            from ._simulate_cli import cmd_simulate
+
+            return cmd_simulate(args)
         if args.command == "sense":
             from ._sense_cli import cmd_sense
 

@@ -21,13 +21,22 @@ every step; the trapezoidal rule's undamped high frequencies stopped the shootin
 after ~0.5 s of a free vibration (a step whose Newton iteration did not converge,
 reported in `Trajectory.converged`).
 
-The spatial grid is fixed: the explicit midpoint rule with `steps` steps, the history
-stored at every node and half-node where the vector field is evaluated. A trajectory is
-a `lax.scan` over time steps, differentiable end to end (each step's root by the
-implicit function theorem).
+The spatial grid is fixed: the explicit midpoint rule with `steps` steps per segment,
+the history stored at every node and half-node where the vector field is evaluated
+(second order in the grid: the coupled tendon model needs fine grids, see the tests).
+A trajectory is a `lax.scan` over time steps, differentiable end to end (each step's
+root by the implicit function theorem).
 
-Limits today: a single rod (Cosserat or Kirchhoff, one reference-shape section), tip
-and distributed loads that may vary in time, its own weight; the clamped base does not
+Robots: a single rod ([`DynamicRod`][]: Cosserat or Kirchhoff, piecewise-constant
+reference shape, Kelvin–Voigt damping, drag) and a tendon-driven robot
+([`DynamicTendonRobot`][]: any [`TendonRobot`][], coupled or point-moment model, every
+route, tendons that end early, tensions varying in time, drag). For the tendon robot
+the inertia enters the static tendon model as d'Alembert loads per unit length,
+$f_{in} = -\\rho A R(\\hat\\omega q + q_t)$ and $l_{in} = -R(\\hat\\omega\\rho J\\omega +
+\\rho J\\omega_t)$, so eq. 4.27's tendon terms $f_t, l_t$ (eq. 4.15) are the static
+model's own; Kelvin–Voigt damping would make the strains depend on their history along
+$s$ and is not offered for tendon robots (use `drag`). Tip, distributed and point
+loads may vary in time (point loads at fixed arc lengths); the clamped base does not
 move. Single shooting limits how small a step may be: an implicit step turns the beam
 equation into one whose bending response grows by $e$ over
 $l = (EI/(\\rho A c_0^2))^{1/4}$, and the shooting Jacobian's condition number grows
@@ -44,6 +53,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from ._core.integrate import FixedStep
@@ -54,9 +64,12 @@ from ._lie import cross, hat, transpose_times
 from ._load import Load
 from .models._sections import circular_section
 from .models.rod import Rod
+from .models.tendon import TendonRobot
+from .models.tendon_routes import route_samples
 
-#: Newton for a time step: warm-started from the last step, no continuation.
-STEP_NEWTON = Newton(tol=1e-8, max_steps=30, continuation=False, max_total_steps=30)
+#: Newton for a time step: warm-started from the last step; where that fails (a sudden
+#: change of tension or load), continuation from the last step's inputs.
+STEP_NEWTON = Newton(tol=1e-8, max_steps=30, continuation=True, max_total_steps=150)
 
 
 class BDFAlpha(eqx.Module):
@@ -117,12 +130,15 @@ class DynamicRod(eqx.Module):
     bending_torsion_damping: Float[Array, "3"]
     drag: Float[Array, ""]
 
-    def __check_init__(self):
-        if self.rod.section_lengths.shape[0] != 1:
-            raise ValueError(
-                "DynamicRod: the rod must have one reference-shape section (got "
-                f"{self.rod.section_lengths.shape[0]})"
-            )
+    @property
+    def backbone(self) -> Rod:
+        """The elastic rod."""
+        return self.rod
+
+    @property
+    def static_model(self) -> Rod:
+        """The static model of the same rod (the equilibrium at $t = 0$)."""
+        return self.rod
 
     @classmethod
     def from_material(
@@ -174,6 +190,26 @@ class DynamicRod(eqx.Module):
             drag=jnp.asarray(drag, float),
         )
 
+    @classmethod
+    def from_rod(
+        cls,
+        rod: Rod,
+        *,
+        mass_per_length: float | None = None,
+        inertia_per_length=None,
+        drag: float = 0.0,
+    ) -> "DynamicRod":
+        """Give an existing [`Rod`][] (e.g. from a robot file) inertia and drag, no
+        Kelvin–Voigt damping; `mass_per_length` and `inertia_per_length` as in
+        [`DynamicTendonRobot.from_robot`][]."""
+        if not isinstance(rod, Rod):
+            raise TypeError(f"rod must be a Rod, got {type(rod).__name__}")
+        mass, inertia, drag = _mass_inertia_drag(rod, mass_per_length, inertia_per_length,
+                                                 drag)
+        zero = jnp.zeros(3, mass.dtype)
+        return cls(rod=rod, mass_per_length=mass, inertia_per_length=inertia,
+                   shear_extension_damping=zero, bending_torsion_damping=zero, drag=drag)
+
     def natural_frequencies(self, modes: int = 2) -> list[float]:
         """Euler–Bernoulli natural frequencies of the straight clamped-free rod (Hz):
         $f_n = \\frac{(\\beta_n\\ell)^2}{2\\pi\\ell^2}\\sqrt{EI/\\rho A}$, $\\beta_n\\ell$ the
@@ -192,24 +228,122 @@ class DynamicRod(eqx.Module):
         return [x * x / (2 * math.pi * L * L) * c for x in roots]
 
 
+#: Standard gravity (m/s²): a backbone's weight per length over it is its mass per
+#: length when none is given.
+STANDARD_GRAVITY = 9.80665
+
+
+def _mass_inertia_drag(rod: Rod, mass_per_length, inertia_per_length, drag):
+    """Checked $\\rho A$, $\\rho J$ and drag; defaults from the rod's weight and its
+    section's $I/A = EI/EA$."""
+    if mass_per_length is None:
+        weight = float(jnp.linalg.norm(rod.weight_per_length))
+        if not weight > 0:
+            raise ValueError(
+                "give mass_per_length (kg/m): the backbone has no weight_per_length "
+                "to infer it from"
+            )
+        mass_per_length = weight / STANDARD_GRAVITY
+    if not (mass_per_length > 0 and math.isfinite(mass_per_length)):
+        raise ValueError(f"mass_per_length = {mass_per_length!r}: must be positive (kg/m)")
+    if not (drag >= 0 and math.isfinite(drag)):
+        raise ValueError(f"drag = {drag!r}: must be >= 0 (N*s/m^2)")
+    mass = jnp.asarray(mass_per_length, float)
+    if inertia_per_length is None:
+        gyration = rod.bending_torsion_stiffness[0] / rod.shear_extension_stiffness[2]
+        inertia = mass * jnp.stack([gyration, gyration, 2.0 * gyration])
+    else:
+        inertia = jnp.asarray(inertia_per_length, float)
+        if inertia.shape != (3,) or not bool(jnp.all(inertia >= 0)):
+            raise ValueError(
+                f"inertia_per_length must be 3 values >= 0 (kg*m), got {inertia!r}")
+    return mass, inertia, jnp.asarray(drag, float)
+
+
+class DynamicTendonRobot(eqx.Module):
+    """A tendon-driven robot with inertia, for [`simulate`][].
+
+    **Fields:**
+
+    - `robot`: the [`TendonRobot`][] (backbone, routes, tendon ends, coupled or
+      point-moment model).
+    - `mass_per_length`: $\\rho A$ of the robot (kg/m), backbone and whatever it
+      carries (support disks, tendons).
+    - `inertia_per_length`: diagonal of $\\rho J$ (kg·m).
+    - `drag`: linear drag per unit length, $f = -c\\,R q$ (N·s/m²): the damping
+      offered for tendon robots.
+
+    Build one with [`DynamicTendonRobot.from_robot`][].
+    """
+
+    robot: TendonRobot
+    mass_per_length: Float[Array, ""]
+    inertia_per_length: Float[Array, "3"]
+    drag: Float[Array, ""]
+
+    @classmethod
+    def from_robot(
+        cls,
+        robot: TendonRobot,
+        *,
+        mass_per_length: float | None = None,
+        inertia_per_length=None,
+        drag: float = 0.0,
+    ) -> "DynamicTendonRobot":
+        """Give `robot` inertia and drag.
+
+        - `mass_per_length` (kg/m): default the mass whose weight is the backbone's
+          `weight_per_length` (for the prototype of 4.4.1, 0.47 N/m → 47.9 g/m: rod,
+          disks and glue).
+        - `inertia_per_length`: $\\rho J$ (kg·m, 3 entries); default
+          `mass_per_length` times the backbone section's $[I, I, 2I]/A$
+          ($= EI/EA$ from its stiffnesses).
+        - `drag` (N·s/m²).
+        """
+        if not isinstance(robot, TendonRobot):
+            raise TypeError(f"robot must be a TendonRobot, got {type(robot).__name__}")
+        mass, inertia, drag = _mass_inertia_drag(robot.backbone, mass_per_length,
+                                                 inertia_per_length, drag)
+        return cls(robot=robot, mass_per_length=mass, inertia_per_length=inertia, drag=drag)
+
+    @property
+    def backbone(self) -> Rod:
+        """The elastic backbone."""
+        return self.robot.backbone
+
+    @property
+    def static_model(self) -> TendonRobot:
+        """The static model of the same robot (the equilibrium at $t = 0$)."""
+        return self.robot
+
+
 # Grid values carried between time steps: v, u, q, ω at every evaluation point.
 _V, _U, _Q, _W = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 
 
-class _RodStep(AbstractRobotModel):
-    """One implicit time step of a [`DynamicRod`][] as a static shooting problem.
+class _Step(AbstractRobotModel):
+    """One implicit time step of a [`DynamicRod`][] or [`DynamicTendonRobot`][] as a
+    static shooting problem.
 
-    State $[p, R, n, m, q, \\omega]$ (24; $n, m$ spatial); unknowns $[n(0); m(0)]$;
-    distal conditions $n(\\ell) = F$, $m(\\ell) = L$. `history` holds $[v_h, u_h, q_h,
-    \\omega_h]$ at the grid points $s_j = j\\,h/2$ (nodes and half-nodes of the midpoint
+    State $[p, R, n, m, q, \\omega]$ (24; $n, m$ spatial): the static model's 18 and
+    the body velocities; unknowns, breakpoints, jumps and distal conditions are the
+    static model's. `history` holds $[v_h, u_h, q_h, \\omega_h]$ at the grid points of
+    every segment $k$, $s = s_k + j\\,h_k/2$ (nodes and half-nodes of the midpoint
     rule, $j = 0 \\dots 2N$)."""
 
-    dyn: DynamicRod
+    dyn: DynamicRod | DynamicTendonRobot
     c0: Float[Array, ""]
-    history: Float[Array, "grid 12"]
+    history: Float[Array, "segments grid 12"]
     steps: int = eqx.field(static=True)
+    # The last step's inputs and unknowns (None at t = 0): where Newton from the warm
+    # start fails, continuation moves the inputs from the last step's to this one's.
+    previous: tuple | None = None
 
     scan_segments: ClassVar[bool] = True
+
+    @property
+    def static(self):
+        return self.dyn.static_model
 
     @property
     def num_states(self) -> int:
@@ -221,41 +355,80 @@ class _RodStep(AbstractRobotModel):
 
     @property
     def num_actuators(self) -> int:
-        return 0
+        return self.static.num_actuators
 
     def num_segments(self, load: Load) -> int:
-        if load.num_point_loads:
-            raise ValueError("simulate: point loads are not supported yet (use tip and "
-                             "distributed loads)")
-        return 1
+        return self.static.num_segments(load)
 
     def breakpoints(self, q, load):
-        L = self.dyn.rod.length
-        return jnp.stack([jnp.zeros((), L.dtype), L])
+        return self.static.breakpoints(q, load)
 
     def initial_state(self, unknowns, q, load):
-        rod = self.dyn.rod
-        zero = jnp.zeros(6, unknowns.dtype)
-        return jnp.concatenate([rod.base_position, rod.base_rotation.reshape(9), unknowns,
-                                zero])
+        y = self.static.initial_state(unknowns, q, load)
+        return jnp.concatenate([y, jnp.zeros(6, y.dtype)])
 
-    def _index(self, s):
-        h2 = 0.5 * self.dyn.rod.length / self.steps
-        return jnp.clip(jnp.round(s / h2).astype(int), 0, 2 * self.steps)
+    def jump(self, k, s, y, q, load):
+        return jnp.concatenate([self.static.jump(k, s, y[:18], q, load), y[18:]])
 
-    def kinematics(self, s, y):
+    def residual(self, y_end, q, load):
+        return self.static.residual(y_end[:18], q, load)
+
+    def residual_scale(self, q, load):
+        return self.static.residual_scale(q, load)
+
+    def initial_guess(self, q, load):
+        if self.previous is None:
+            return self.static.initial_guess(q, load)
+        return self.previous[2]
+
+    def homotopy(self, q, load, fraction, path=0):
+        """At t = 0 the static model's; in a time step, from the last step's tensions
+        and loads (fraction 0, started from the last step's unknowns) to this step's:
+        a sudden tension step is then followed in stages within the step."""
+        if self.previous is None:
+            return self.static.homotopy(q, load, fraction, path)
+        q_prev, load_prev, _ = self.previous
+        blend = jax.tree.map(lambda a, b: a + fraction * (b - a), (q_prev, load_prev),
+                             (q, load))
+        return blend
+
+    @property
+    def num_homotopy_paths(self) -> int:
+        return 1 if self.previous is not None else self.static.num_homotopy_paths
+
+    def pose(self, y):
+        return y[:3], y[3:12].reshape(3, 3)
+
+    def default_integrator(self):
+        # The midpoint rule's two stages see the node's state and the half-node's stage
+        # state, exactly what the history stores: the discrete motion comes to rest on
+        # the static solution of the same grid. (RK4 evaluates two different states at
+        # each half-node, and one history value there leaves a residual motion of
+        # O(c0 h^3).)
+        return FixedStep(solver=diffrax.Midpoint(), steps_per_segment=self.steps)
+
+    def _history(self, s, segment: Segment):
+        h2 = (segment.end - segment.start) / (2 * self.steps)
+        j = jnp.round((s - segment.start) / jnp.where(h2 > 0, h2, 1.0)).astype(int)
+        return self.history[segment.index, jnp.clip(j, 0, 2 * self.steps)]
+
+    def kinematics(self, s, y, segment: Segment):
         """$v, u, q, \\omega$ and their time derivatives at arc length `s` (a grid
-        point) from the state and the history."""
-        dyn, rod = self.dyn, self.dyn.rod
+        point of `segment`) from the state and the history."""
+        dyn, rod = self.dyn, self.dyn.backbone
         R = y[3:12].reshape(3, 3)
         n, m, q, w = y[12:15], y[15:18], y[18:21], y[21:24]
-        h = self.history[self._index(s)]
+        h = self._history(s, segment)
         e3 = jnp.array([0.0, 0.0, 1.0], y.dtype)
-        u_star = rod.section_curvatures[0]
-        Kbt, Bbt = rod.bending_torsion_stiffness, dyn.bending_torsion_damping
+        u_star = rod._precurvature(segment.midpoint)
+        Kbt = rod.bending_torsion_stiffness
+        if isinstance(dyn, DynamicRod):
+            Bbt, Bse = dyn.bending_torsion_damping, dyn.shear_extension_damping
+        else:
+            Bbt = Bse = jnp.zeros(3, y.dtype)
         u = (transpose_times(R, m) + Kbt * u_star - Bbt * h[_U]) / (Kbt + self.c0 * Bbt)
         if rod.shear_extension:
-            Kse, Bse = rod.shear_extension_stiffness, dyn.shear_extension_damping
+            Kse = rod.shear_extension_stiffness
             v = (transpose_times(R, n) + Kse * e3 - Bse * h[_V]) / (Kse + self.c0 * Bse)
             v_t = self.c0 * v + h[_V]
         else:
@@ -266,66 +439,75 @@ class _RodStep(AbstractRobotModel):
         return v, u, q, w, v_t, u_t, q_t, w_t
 
     def vector_field(self, s, y, q_act, load, segment: Segment):
-        dyn, rod = self.dyn, self.dyn.rod
+        dyn, rod = self.dyn, self.dyn.backbone
         R = y[3:12].reshape(3, 3)
         n = y[12:15]
-        v, u, q, w, v_t, u_t, q_t, w_t = self.kinematics(s, y)
-        p_s = R @ v
-        R_s = R @ hat(u)
-        f = load.distributed_force + rod.weight_per_length - dyn.drag * (R @ q)
+        v, u, q, w, v_t, u_t, q_t, w_t = self.kinematics(s, y, segment)
         rhoJ = dyn.inertia_per_length
-        n_s = dyn.mass_per_length * (R @ (cross(w, q) + q_t)) - f
-        m_s = R @ (cross(w, rhoJ * w) + rhoJ * w_t) - cross(p_s, n) - load.distributed_moment
+        # d'Alembert's loads per unit length: inertia and drag.
+        f_in = -dyn.mass_per_length * (R @ (cross(w, q) + q_t)) - dyn.drag * (R @ q)
+        l_in = -(R @ (cross(w, rhoJ * w) + rhoJ * w_t))
         q_s = v_t - cross(u, q) + cross(w, v)
         w_s = u_t - cross(u, w)
-        return jnp.concatenate([p_s, R_s.reshape(9), n_s, m_s, q_s, w_s])
+        if isinstance(dyn, DynamicRod):
+            # Written out: the Kelvin–Voigt strains above are not the static rod's.
+            p_s = R @ v
+            R_s = R @ hat(u)
+            n_s = -(load.distributed_force + rod.weight_per_length + f_in)
+            m_s = -cross(p_s, n) - load.distributed_moment - l_in
+            base = jnp.concatenate([p_s, R_s.reshape(9), n_s, m_s])
+        else:
+            loaded = eqx.tree_at(
+                lambda ld: (ld.distributed_force, ld.distributed_moment), load,
+                (load.distributed_force + f_in, load.distributed_moment + l_in),
+            )
+            base = dyn.robot.vector_field(s, y[:18], q_act, loaded, segment)
+        return jnp.concatenate([base, q_s, w_s])
 
-    def residual(self, y_end, q, load):
-        return jnp.concatenate([y_end[12:15] - load.tip_force,
-                                y_end[15:18] - load.tip_moment])
 
-    def residual_scale(self, q, load):
-        return self.dyn.rod.residual_scale(q, load)
+def _grid_values(step: _Step, q, load: Load, states):
+    """$[v, u, q, \\omega]$ (segments, 2N + 1, 12), the states (segments, 2N + 1, 24)
+    and the arc lengths (segments, 2N + 1) at every grid point, from the dense states
+    at the nodes (N + 1 per segment): the half-nodes are the midpoint rule's own stage
+    states, $y_k + \\frac h2 f(s_k, y_k)$."""
+    b = step.breakpoints(q, load)
+    N = step.steps
 
-    def pose(self, y):
-        return y[:3], y[3:12].reshape(3, 3)
+    def one(k, a, e, y):
+        seg = Segment(k, a, e)
+        h = (e - a) / N
+        s_nodes = a + jnp.arange(N + 1) * h
+        f = jax.vmap(lambda s, yy: step.vector_field(s, yy, q, load, seg))
+        mids = y[:-1] + 0.5 * h * f(s_nodes[:-1], y[:-1])
+        ys = jnp.zeros((2 * N + 1, 24), y.dtype).at[0::2].set(y).at[1::2].set(mids)
+        s_all = a + jnp.arange(2 * N + 1) * (0.5 * h)
 
-    def default_integrator(self):
-        return FixedStep(solver=diffrax.Midpoint(), steps_per_segment=self.steps)
+        def values(s, yy):
+            return jnp.concatenate(step.kinematics(s, yy, seg)[:4])
 
+        return jax.vmap(values)(s_all, ys), ys, s_all
 
-def _grid_values(step: _RodStep, load: Load, states):
-    """$[v, u, q, \\omega]$ at every grid point (2N + 1, 12), and the states there, from
-    the dense states at the N + 1 nodes: the half-nodes are the midpoint rule's own
-    stage states, $y_k + \\frac h2 f(s_k, y_k)$."""
-    L = step.dyn.rod.length
-    h = L / step.steps
-    s_nodes = jnp.arange(step.steps + 1) * h
-    seg = Segment(0, jnp.zeros((), L.dtype), L)
-    f = jax.vmap(lambda s, y: step.vector_field(s, y, None, load, seg))
-    mids = states[:-1] + 0.5 * h * f(s_nodes[:-1], states[:-1])
-    ys = jnp.zeros((2 * step.steps + 1, 24), states.dtype)
-    ys = ys.at[0::2].set(states).at[1::2].set(mids)
-    s_all = jnp.arange(2 * step.steps + 1) * (0.5 * h)
-
-    def values(s, y):
-        v, u, q, w, *_ = step.kinematics(s, y)
-        return jnp.concatenate([v, u, q, w])
-
-    return jax.vmap(values)(s_all, ys), ys
+    segments = b.shape[0] - 1
+    nodes = states.reshape(segments, N + 1, 24)
+    return jax.vmap(one)(jnp.arange(segments), b[:-1], b[1:], nodes)
 
 
 class Trajectory(NamedTuple):
     """A simulated motion.
 
     **Fields:** `t` (K + 1,) times (s), `t[0] = 0` the initial static state;
-    `s` (N + 1,) node arc lengths; `position` (K + 1, N + 1, 3) and `rotation`
-    (K + 1, N + 1, 3, 3) of the backbone; `tip_position` (K + 1, 3); `velocity`
-    (K + 1, N + 1, 3): $p_t = Rq$ at the nodes; `base_wrench` (K + 1, 6): $[n(0);
-    m(0)]$; `kinetic_energy`, `elastic_energy`, `potential_energy` (K + 1,): the last
-    is the work potential of the rod's weight, the distributed force and the tip force
-    (dead loads); `converged`, `iterations` and `residual_norm` (scaled, as in
-    [`Solution`][]) (K + 1,) per time step."""
+    `s` (nodes,) node arc lengths (per segment, both ends, as in [`Solution`][]);
+    `position` (K + 1, nodes, 3) and `rotation` (K + 1, nodes, 3, 3) of the backbone;
+    `tip_position` (K + 1, 3); `velocity` (K + 1, nodes, 3): $p_t = Rq$ at the nodes;
+    `base_wrench` (K + 1, 6): $[n(0); m(0)]$; `tension` (K + 1, tendons) and
+    `tendon_lengths` (K + 1, tendons): each tendon's path length from the base to its
+    end (m; a tendon robot's, empty for a rod); `kinetic_energy`, `elastic_energy`,
+    `potential_energy` (K + 1,): the last is the work potential of the dead loads (the
+    robot's weight, the distributed, point and tip forces; not of moments) plus
+    $\\sum_i \\tau_i \\ell_i$, the tensions' (conserved with the energy by the coupled
+    model under constant tensions; the point-moment model is not conservative);
+    `converged`, `iterations` and `residual_norm` (scaled, as in [`Solution`][])
+    (K + 1,) per time step."""
 
     t: Float[Array, " K"]
     s: Float[Array, " N"]
@@ -334,6 +516,8 @@ class Trajectory(NamedTuple):
     tip_position: Float[Array, "K 3"]
     velocity: Float[Array, "K N 3"]
     base_wrench: Float[Array, "K 6"]
+    tension: Float[Array, "K tendons"]
+    tendon_lengths: Float[Array, "K tendons"]
     kinetic_energy: Float[Array, " K"]
     elastic_energy: Float[Array, " K"]
     potential_energy: Float[Array, " K"]
@@ -347,27 +531,59 @@ class Trajectory(NamedTuple):
 
 
 def _simpson(values, h2):
-    """Composite Simpson's rule over grid values spaced `h2` (an odd count)."""
-    w = jnp.ones(values.shape[0]).at[1:-1:2].set(4.0).at[2:-1:2].set(2.0)
-    return h2 / 3.0 * jnp.tensordot(w, values, axes=1)
+    """Composite Simpson's rule over each segment's grid values (segments, 2N + 1,
+    ...) spaced `h2` (segments,), summed over the segments."""
+    G = values.shape[1]
+    w = jnp.ones(G).at[1:-1:2].set(4.0).at[2:-1:2].set(2.0)
+    per_segment = jnp.tensordot(values, w, axes=((1,), (0,)))
+    h = (h2 / 3.0).reshape((-1,) + (1,) * (per_segment.ndim - 1))
+    return jnp.sum(h * per_segment, axis=0)
 
 
-def _energies(step: _RodStep, vals, ys, load: Load):
-    dyn, rod = step.dyn, step.dyn.rod
-    h2 = 0.5 * rod.length / step.steps
-    v, u, q, w = vals[:, _V], vals[:, _U], vals[:, _Q], vals[:, _W]
+def _tendon_lengths(step: _Step, vals, s_all, b):
+    """Path length of every tendon (eq. 4.8: $\\|\\dot p_i\\| = \\|v + \\hat u r_i +
+    \\dot r_i\\|$ integrated where the tendon runs), shape (tendons,)."""
+    robot = step.dyn.robot
+    h2 = (b[1:] - b[:-1]) / (2 * step.steps)
+    X = jax.vmap(jax.vmap(lambda s: route_samples(robot.routes, s)))(s_all)
+    rx, ry, dx, dy = X[:, :, 0], X[:, :, 1], X[:, :, 2], X[:, :, 3]  # (S, G, tendons)
+    v, u = vals[..., _V], vals[..., _U]
+    ex = v[..., 0:1] - u[..., 2:3] * ry + dx
+    ey = v[..., 1:2] + u[..., 2:3] * rx + dy
+    ez = v[..., 2:3] + u[..., 0:1] * ry - u[..., 1:2] * rx
+    speed = jnp.sqrt(ex * ex + ey * ey + ez * ez)
+    present = (0.5 * (b[:-1] + b[1:]))[:, None] < robot.ends[None, :]  # (S, tendons)
+    return _simpson(jnp.where(present[:, None, :], speed, 0.0), h2)
+
+
+def _energies(step: _Step, vals, ys, s_all, q, load: Load):
+    dyn, rod = step.dyn, step.dyn.backbone
+    b = step.breakpoints(q, load)
+    h2 = (b[1:] - b[:-1]) / (2 * step.steps)
+    v, u, qv, w = vals[..., _V], vals[..., _U], vals[..., _Q], vals[..., _W]
     e3 = jnp.array([0.0, 0.0, 1.0], vals.dtype)
-    kin = 0.5 * (dyn.mass_per_length * jnp.sum(q * q, axis=1)
-                 + jnp.sum(dyn.inertia_per_length[None, :] * w * w, axis=1))
-    du = u - rod.section_curvatures[0][None, :]
-    ela = 0.5 * jnp.sum(rod.bending_torsion_stiffness[None, :] * du * du, axis=1)
+    kin = 0.5 * (dyn.mass_per_length * jnp.sum(qv * qv, axis=-1)
+                 + jnp.sum(dyn.inertia_per_length[None, None, :] * w * w, axis=-1))
+    u_star = jax.vmap(rod._precurvature)(0.5 * (b[:-1] + b[1:]))  # (S, 3)
+    du = u - u_star[:, None, :]
+    ela = 0.5 * jnp.sum(rod.bending_torsion_stiffness[None, None, :] * du * du, axis=-1)
     if rod.shear_extension:
-        dv = v - e3[None, :]
-        ela = ela + 0.5 * jnp.sum(rod.shear_extension_stiffness[None, :] * dv * dv, axis=1)
-    p = ys[:, :3]
-    pot = -(p @ (rod.weight_per_length + load.distributed_force))
-    tip = -(jnp.dot(load.tip_force, ys[-1, :3]))
-    return _simpson(kin, h2), _simpson(ela, h2), _simpson(pot, h2) + tip
+        dv = v - e3[None, None, :]
+        ela = ela + 0.5 * jnp.sum(
+            rod.shear_extension_stiffness[None, None, :] * dv * dv, axis=-1)
+    p = ys[..., :3]
+    pot = _simpson(-(p @ (rod.weight_per_length + load.distributed_force)), h2)
+    pot = pot - jnp.dot(load.tip_force, ys[-1, -1, :3])
+    if load.num_point_loads:
+        # p at each point load's arc length: the node of the breakpoint it sits on.
+        flat_s, flat_p = s_all.reshape(-1), p.reshape(-1, 3)
+        at = jnp.argmin(jnp.abs(flat_s[None, :] - load.point_arc_lengths[:, None]), axis=1)
+        pot = pot - jnp.sum(load.point_forces * flat_p[at])
+    lengths = jnp.zeros(0, vals.dtype)
+    if isinstance(dyn, DynamicTendonRobot):
+        lengths = _tendon_lengths(step, vals, s_all, b)
+        pot = pot + jnp.dot(q, lengths)
+    return _simpson(kin, h2), _simpson(ela, h2), pot, lengths
 
 
 #: Largest rod length over the bending decay length of one time step that single
@@ -377,53 +593,134 @@ def _energies(step: _RodStep, vals, ys, load: Load):
 MAX_LENGTH_RATIO = 16.0
 
 
-def shooting_length_ratio(dyn: DynamicRod, scheme: BDFAlpha) -> float:
+def _bending(dyn) -> tuple[float, float, float]:
+    rod = dyn.backbone
+    EI = float(jnp.min(rod.bending_torsion_stiffness[:2]))
+    return EI, float(rod.length), float(dyn.mass_per_length)
+
+
+def shooting_length_ratio(dyn: DynamicRod | DynamicTendonRobot, scheme: BDFAlpha) -> float:
     """$\\ell / l$ with $l = (EI/(\\rho A c_0^2))^{1/4}$: over $l$ the step's bending
     response grows or decays by $e$ (an implicit step turns the beam equation
     $EI\\,w^{(4)} = -\\rho A\\,w_{tt}$ into $EI\\,w^{(4)} \\approx -\\rho A c_0^2 w$)."""
-    EI = float(jnp.min(dyn.rod.bending_torsion_stiffness[:2]))
-    return float(dyn.rod.length) * (float(dyn.mass_per_length) * scheme.c0**2 / EI) ** 0.25
+    EI, L, mass = _bending(dyn)
+    return L * (mass * scheme.c0**2 / EI) ** 0.25
 
 
-def min_time_step(dyn: DynamicRod, alpha: float = 0.0) -> float:
+def min_time_step(dyn: DynamicRod | DynamicTendonRobot, alpha: float = 0.0) -> float:
     """The smallest time step whose boundary-value problem single shooting solves
     reliably ([`MAX_LENGTH_RATIO`][]): $\\Delta t = \\frac{1.5 + α}{1 + α}\\,\\ell^2
     \\sqrt{\\rho A/EI} / (\\ell/l)^2_{max}$."""
-    EI = float(jnp.min(dyn.rod.bending_torsion_stiffness[:2]))
-    L = float(dyn.rod.length)
-    c0_max = MAX_LENGTH_RATIO**2 / (L * L * math.sqrt(float(dyn.mass_per_length) / EI))
+    EI, L, mass = _bending(dyn)
+    c0_max = MAX_LENGTH_RATIO**2 / (L * L * math.sqrt(mass / EI))
     return (1.5 + alpha) / ((1.0 + alpha) * c0_max)
 
 
+def _is_concrete(x) -> bool:
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(x))
+
+
+def _load_schedule(load, times, num) -> Load:
+    def broadcast(ld):
+        return jax.tree.map(lambda x: jnp.broadcast_to(x, (num, *jnp.shape(x))), ld)
+
+    if load is None:
+        return broadcast(Load())
+    if isinstance(load, Load):
+        leaves = jax.tree.leaves(load)
+        if leaves and jnp.ndim(load.tip_force) == 2 and all(
+                jnp.ndim(x) >= 1 and jnp.shape(x)[0] == num for x in leaves):
+            return load
+        if jnp.ndim(load.tip_force) != 1:
+            raise ValueError(
+                f"simulate: a load schedule needs a leading axis of one entry per step "
+                f"({num}), got tip_force of shape {jnp.shape(load.tip_force)}")
+        return broadcast(load)
+    if callable(load):
+        loads = jax.vmap(load)(times)
+        if not isinstance(loads, Load):
+            raise TypeError("simulate: load(t) must return a ctr_jax.Load")
+        return loads
+    raise TypeError(f"simulate: load must be a Load or a function of time, got "
+                    f"{type(load).__name__}")
+
+
+def _tension_schedule(dyn, tension, initial_tension, times, num):
+    """Per-step tensions (num, tendons) and the initial ones (tendons,), checked."""
+    robot = dyn.static_model
+    m = robot.num_actuators
+    if m == 0:
+        if tension is not None or initial_tension is not None:
+            raise ValueError("simulate: a rod has no tendons (tension is for a "
+                             "DynamicTendonRobot)")
+        return jnp.zeros((num, 0)), jnp.zeros(0)
+    dtype = jnp.result_type(float)
+    q0 = jnp.zeros(m, dtype) if initial_tension is None else jnp.asarray(initial_tension, dtype)
+    if tension is None:
+        qs = jnp.zeros((num, m), dtype)
+    elif callable(tension):
+        qs = jax.vmap(lambda t: jnp.asarray(tension(t), dtype))(times)
+    else:
+        qs = jnp.asarray(tension, dtype)
+        if qs.shape == (m,):
+            qs = jnp.broadcast_to(qs, (num, m))
+    if qs.shape != (num, m):
+        raise ValueError(
+            f"simulate: tension must be {m} values (constant), an array of shape "
+            f"({num}, {m}) (one row per step) or a function of time returning {m} "
+            f"values; got shape {qs.shape}")
+    if _is_concrete(q0):
+        robot.check_actuation(q0)
+    if _is_concrete(qs):
+        arr = np.asarray(qs)
+        bad = ~np.isfinite(arr) | (arr < 0)
+        if bad.any():
+            k, i = (int(x) for x in np.argwhere(bad)[0])
+            raise ValueError(
+                f"simulate: tension[{i}] = {arr[k, i]!r} N at step {k + 1} (t = "
+                f"{float(times[k]):g} s): tensions must be finite and >= 0")
+    return qs, q0
+
+
 def simulate(
-    dyn: DynamicRod,
+    dyn: DynamicRod | DynamicTendonRobot,
     *,
     duration: float,
     dt: float,
     load: Load | Callable | None = None,
     initial_load: Load | None = None,
+    tension=None,
+    initial_tension=None,
     alpha: float = 0.0,
     steps: int = 40,
     newton: Newton = STEP_NEWTON,
 ) -> Trajectory:
-    """Simulate `dyn` from rest for `duration` seconds in time steps `dt`.
+    """Simulate `dyn` from a static equilibrium for `duration` seconds in time steps
+    `dt`.
 
     **Arguments:**
 
+    - `dyn`: a [`DynamicRod`][] or a [`DynamicTendonRobot`][].
     - `load`: the load during the motion: a [`Load`][] (constant), a function of time
       $t$ (s) returning a [`Load`][] (traceable: it is mapped over the step times), or
       a [`Load`][] whose every array has a leading axis of one entry per step; default
-      none.
+      none. Point loads keep their arc lengths.
     - `initial_load`: the load of the static equilibrium at $t = 0$ (default: none);
       e.g. a tip force released at $t = 0$ for a free vibration.
+    - `tension`, `initial_tension` (tendon robots): the tensions during the motion
+      (N; one per tendon: constant, an array with one row per step, or a function of
+      $t$) and at $t = 0$ (default zero: a tension step from rest).
     - `alpha`: BDF-α parameter (0: BDF2; −0.5: trapezoidal, energy conserving).
-    - `steps`: midpoint-rule steps along the rod (fixed grid).
+    - `steps`: midpoint-rule steps along each segment (fixed grid).
     - `newton`: settings of each step's shooting (warm-started).
 
     **Returns:** [`Trajectory`][]; `converged` says whether every step's boundary-value
-    problem was solved (a step that was not is reported, and the motion goes on from
-    its last iterate).
+    problem was solved. A step that is not solved ends the motion: from it on the
+    shape fields are NaN and `converged` is false.
     """
+    if not isinstance(dyn, (DynamicRod, DynamicTendonRobot)):
+        raise TypeError(f"simulate: dyn must be a DynamicRod or a DynamicTendonRobot, got "
+                        f"{type(dyn).__name__}")
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 2:
         raise ValueError(f"steps = {steps!r}: must be an integer >= 2")
     if not (duration > 0 and math.isfinite(duration)):
@@ -435,78 +732,85 @@ def simulate(
     ratio = shooting_length_ratio(dyn, scheme)
     if ratio > MAX_LENGTH_RATIO:
         raise ValueError(
-            f"simulate: dt = {dt:g} s is too small for shooting along this rod: each step's "
-            f"bending response decays over l = (EI/(rho A c0^2))^(1/4), and L/l = "
+            f"simulate: dt = {dt:g} s is too small for shooting along this robot: each "
+            f"step's bending response decays over l = (EI/(rho A c0^2))^(1/4), and L/l = "
             f"{ratio:.1f} > {MAX_LENGTH_RATIO:g} makes the boundary-value problem's "
             f"condition number (~e^(2L/l)) exceed float64's reach; use dt >= "
             f"{min_time_step(dyn, alpha):.3g} s"
         )
     times = jnp.arange(1, num + 1) * dt
-    if load is None:
-        loads = jax.tree.map(lambda x: jnp.broadcast_to(x, (num, *jnp.shape(x))), Load())
-    elif isinstance(load, Load):
-        leaves = jax.tree.leaves(load)
-        if leaves and all(jnp.ndim(x) >= 1 and jnp.shape(x)[0] == num for x in leaves) and \
-                jnp.ndim(load.tip_force) == 2:
-            loads = load
-        else:
-            loads = jax.tree.map(lambda x: jnp.broadcast_to(x, (num, *jnp.shape(x))), load)
-    elif callable(load):
-        loads = jax.vmap(load)(times)
-        if not isinstance(loads, Load):
-            raise TypeError("simulate: load(t) must return a ctr_jax.Load")
-    else:
-        raise TypeError(f"simulate: load must be a Load or a function of time, got "
-                        f"{type(load).__name__}")
+    loads = _load_schedule(load, times, num)
+    tensions, q0 = _tension_schedule(dyn, tension, initial_tension, times, num)
     initial_load = Load() if initial_load is None else initial_load
-    return _simulate(dyn, scheme, loads, initial_load, steps, newton, times)
+    P = loads.num_point_loads
+    if initial_load.num_point_loads != P:
+        if initial_load.num_point_loads:
+            raise ValueError(
+                f"simulate: initial_load has {initial_load.num_point_loads} point loads "
+                f"and the motion's load {P}: the grid needs the same point positions")
+        # The same grid at t = 0: zero point loads where the motion's are.
+        initial_load = eqx.tree_at(
+            lambda ld: (ld.point_arc_lengths, ld.point_forces, ld.point_moments),
+            initial_load,
+            (loads.point_arc_lengths[0], jnp.zeros((P, 3)), jnp.zeros((P, 3))),
+            is_leaf=lambda x: x is None,
+        )
+    if P and _is_concrete(loads.point_arc_lengths):
+        arcs = np.asarray(loads.point_arc_lengths)
+        first = np.asarray(initial_load.point_arc_lengths)
+        if not (np.all(arcs == arcs[0]) and np.all(first == arcs[0])):
+            raise ValueError("simulate: point loads must keep their arc lengths (the grid "
+                             "is fixed); vary their forces instead")
+    return _simulate(dyn, scheme, loads, tensions, initial_load, q0, steps, newton, times)
 
 
 @eqx.filter_jit
-def _simulate(dyn, scheme, loads, initial_load, steps, newton, times):
+def _simulate(dyn, scheme, loads, tensions, initial_load, q0, steps, newton, times):
     G = 2 * steps + 1
     dtype = jnp.result_type(float)
+    S = dyn.static_model.num_segments(initial_load)
     # t = 0: the static equilibrium on the same grid (no rates, no history).
-    static = _RodStep(dyn, jnp.zeros((), dtype), jnp.zeros((G, 12), dtype), steps)
-    sol0 = solve(static, None, initial_load, check=False)
-    vals0, ys0 = _grid_values(static, initial_load, sol0.states)
+    static = _Step(dyn, jnp.zeros((), dtype), jnp.zeros((S, G, 12), dtype), steps)
+    sol0 = solve(static, q0, initial_load, check=False)
+    vals0, ys0, s_all0 = _grid_values(static, q0, initial_load, sol0.states)
 
-    def record(step, sol, vals, ys, load):
-        kin, ela, pot = _energies(step, vals, ys, load)
+    def record(step, sol, vals, ys, s_all, load, q):
+        kin, ela, pot, lengths = _energies(step, vals, ys, s_all, q, load)
         R = sol.rotation
-        vel = jnp.einsum("nij,nj->ni", R, vals[0::2, _Q])
-        return (sol.position, R, sol.tip_position, vel, sol.states[0, 12:18], kin, ela, pot,
-                sol.converged, sol.iterations, sol.residual_norm)
+        vel = jnp.einsum("nij,nj->ni", R, vals[:, 0::2, _Q].reshape(-1, 3))
+        return (sol.position, R, sol.tip_position, vel, sol.states[0, 12:18], q, lengths,
+                kin, ela, pot, sol.converged, sol.iterations, sol.residual_norm)
 
-    out0 = record(static, sol0, vals0, ys0, initial_load)
+    out0 = record(static, sol0, vals0, ys0, s_all0, initial_load, q0)
 
-    def advance(carry, load):
-        y1, y2, yt1, u1, u2 = carry
+    def advance(carry, inputs):
+        y1, y2, yt1, u1, u2, q1, load1 = carry
+        load, q = inputs
         history = scheme.c1 * y1 + scheme.c2 * y2 + scheme.d1 * yt1
-        step = _RodStep(dyn, jnp.asarray(scheme.c0, dtype), history, steps)
+        step = _Step(dyn, jnp.asarray(scheme.c0, dtype), history, steps, (q1, load1, u1))
         # Warm start: the base wrench extrapolated linearly from the last two steps;
-        # where Newton fails from there, again from the last step's.
-        sol = solve(step, None, load, guess=2.0 * u1 - u2, newton=newton, check=False)
-        sol = jax.lax.cond(
-            sol.converged, lambda: sol,
-            lambda: solve(step, None, load, guess=u1, newton=newton, check=False))
-        vals, ys = _grid_values(step, load, sol.states)
+        # where Newton fails from there, continuation from the last step's inputs and
+        # unknowns (`_Step.homotopy`).
+        sol = solve(step, q, load, guess=2.0 * u1 - u2, newton=newton, check=False)
+        vals, ys, s_all = _grid_values(step, q, load, sol.states)
         yt = scheme.c0 * vals + history
-        return (vals, y1, yt, sol.unknowns, u1), record(step, sol, vals, ys, load)
+        return ((vals, y1, yt, sol.unknowns, u1, q, load),
+                record(step, sol, vals, ys, s_all, load, q))
 
-    carry0 = (vals0, vals0, jnp.zeros_like(vals0), sol0.unknowns, sol0.unknowns)
-    _, outs = jax.lax.scan(advance, carry0, loads)
+    carry0 = (vals0, vals0, jnp.zeros_like(vals0), sol0.unknowns, sol0.unknowns, q0,
+              initial_load)
+    _, outs = jax.lax.scan(advance, carry0, (loads, tensions))
     stacked = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), out0, outs)
-    (position, rotation, tip, vel, base, kin, ela, pot, conv, its, res) = stacked
     t = jnp.concatenate([jnp.zeros(1, dtype), times])
-    s = jnp.linspace(0.0, dyn.rod.length, steps + 1)
-    return Trajectory(t, s, position, rotation, tip, vel, base, kin, ela, pot, conv, its, res)
+    return Trajectory(t, sol0.s, *stacked)
 
 
 __all__ = [
     "BDFAlpha",
     "DynamicRod",
+    "DynamicTendonRobot",
     "MAX_LENGTH_RATIO",
+    "STANDARD_GRAVITY",
     "STEP_NEWTON",
     "Trajectory",
     "min_time_step",

@@ -193,3 +193,88 @@ def animate_track(model, load, trace, commands, path, *, frames: int = 30, fps: 
     anim.save(str(path), writer=PillowWriter(fps=fps))
     plt.close(fig)
     return path
+
+
+def plot_tip_trace(trajectory, path=None, *, title=None):
+    """The tip's coordinates against time (one panel each) and, below, the inputs: the
+    tendon tensions of a tendon robot, and the kinetic energy.
+
+    **Arguments:** `trajectory`, a [`Trajectory`][] from [`ctr_jax.dynamics.simulate`][];
+    `path`, where to write the figure (PNG, PDF or SVG); `title`.
+
+    **Returns:** the matplotlib figure.
+    """
+    plt = _matplotlib()
+    t = np.asarray(trajectory.t)
+    tip = np.asarray(trajectory.tip_position)
+    tension = np.asarray(trajectory.tension)
+    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    for i, name in enumerate("xyz"):
+        axes[i].plot(t, 1e3 * tip[:, i], color=f"C{i}")
+        axes[i].set_ylabel(f"tip {name} (mm)")
+    ax = axes[3]
+    if tension.shape[1]:
+        for j in range(tension.shape[1]):
+            ax.plot(t, tension[:, j], label=f"tendon {j + 1}")
+        ax.set_ylabel("tension (N)")
+        ax.legend(fontsize=7, ncol=min(6, tension.shape[1]), loc="upper right")
+    else:
+        ax.plot(t, 1e3 * np.asarray(trajectory.kinetic_energy), color="C3")
+        ax.set_ylabel("kinetic energy (mJ)")
+    failed = ~np.asarray(trajectory.converged, dtype=bool)
+    if failed.any():
+        for a in axes:
+            a.axvline(t[int(np.argmax(failed))], color="crimson", ls="--", lw=1)
+        axes[0].set_title("a step did not converge (dashed): the motion ends there",
+                          fontsize=9, color="crimson")
+    ax.set_xlabel("t (s)")
+    fig.suptitle(title or "tip trajectory")
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig
+
+
+def animate_trajectory(trajectory, path, *, frames: int = 40, title=None):
+    """A GIF of a simulated motion: the backbone in its x–z and y–z projections at
+    `frames` instants (played in real time where the frame rate allows), the tip's path
+    behind it. Written with matplotlib's Pillow writer to `path`."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    plt = _matplotlib()
+    t = np.asarray(trajectory.t)
+    pos = np.asarray(trajectory.position)
+    tip = np.asarray(trajectory.tip_position)
+    ks = np.unique(np.linspace(0, len(t) - 1, frames).astype(int))
+    fps = max(1, min(25, round((len(ks) - 1) / max(t[-1], 1e-9))))
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.8))
+    finite = pos[np.all(np.isfinite(pos), axis=-1)]
+    lines, trails = [], []
+    for ax, (a, b, la, lb) in zip(axes, ((0, 2, "x (m)", "z (m)"), (1, 2, "y (m)", "z (m)"))):
+        lo, hi = finite.min(axis=0), finite.max(axis=0)
+        pad = 0.05 * float(np.max(hi - lo) or 1.0)
+        ax.set_xlim(lo[a] - pad, hi[a] + pad)
+        ax.set_ylim(lo[b] - pad, hi[b] + pad)
+        ax.set_aspect("equal")
+        ax.set_xlabel(la)
+        ax.set_ylabel(lb)
+        ax.plot(pos[0, :, a], pos[0, :, b], color="0.75", lw=1, label="t = 0")
+        lines.append((ax.plot([], [], color="C0", lw=2.5, label="backbone")[0], a, b))
+        trails.append((ax.plot([], [], color="m", lw=1, label="tip path")[0], a, b))
+    axes[0].legend(fontsize=7, loc="upper left")
+    label = fig.suptitle(title or "")
+
+    def draw(f):
+        k = ks[f]
+        for line, a, b in lines:
+            line.set_data(pos[k, :, a], pos[k, :, b])
+        for line, a, b in trails:
+            line.set_data(tip[: k + 1, a], tip[: k + 1, b])
+        label.set_text(f"{title + ': ' if title else ''}t = {t[k]:.3f} s")
+        return [line for line, _, _ in lines + trails]
+
+    anim = FuncAnimation(fig, draw, frames=len(ks), interval=1000 / fps, blit=False)
+    anim.save(str(path), writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return path

@@ -105,7 +105,8 @@ def test_single_solution_below_bifurcation():
 
 
 def test_three_equilibria_at_180_degrees():
-    eq = find_equilibria(ROBOT, _q(math.pi), num_guesses=48, integrator=FINE)
+    eq = find_equilibria(ROBOT, _q(math.pi), num_guesses=48, integrator=FINE,
+                         classify=False)
     assert eq.count == 3, f"found {eq.count} equilibria"
     assert np.all(np.asarray(eq.residual_norm) < 1e-10)
     theta_L = []
@@ -121,7 +122,7 @@ def test_equilibria_at_the_zero_solution_are_merged():
     """At θ0 = 0 the only root is the untwisted one, θ ≡ 0 (zero unknowns); merging
     relative to the largest unknown collapsed there and reported every guess as its own
     equilibrium."""
-    eq = find_equilibria(ROBOT, _q(0.0), num_guesses=48, integrator=FINE)
+    eq = find_equilibria(ROBOT, _q(0.0), num_guesses=48, integrator=FINE, classify=False)
     assert eq.count == 1, f"found {eq.count} equilibria"
     np.testing.assert_allclose(eq.solutions.unknowns, 0.0, atol=1e-9)
     sol = jax.tree.map(lambda x: x[0], eq.solutions)

@@ -23,7 +23,8 @@ def test_solve_json_matches_the_elastica(capsys):
     EI = 200e9 * np.pi * (2e-3) ** 4 / 64
     L, alpha = 0.5, 2.0
     P = alpha * EI / L**2
-    code = main(["solve", ROBOT, "--tip-force", str(P), "0", "0", "--json", "--nodes", "64"])
+    code = main(["solve", ROBOT, "--tip-force", str(P), "0", "0", "--json", "--nodes", "64",
+                 "--no-stability"])
     out = json.loads(capsys.readouterr().out)
     assert code == 0
     for key in ["converged", "residual_norm", "iterations", "tip_position", "tip_rotation",
@@ -56,7 +57,8 @@ def test_actuator_labels_name_units():
 
 def test_plot_is_written(tmp_path, capsys):
     png = tmp_path / "rod.png"
-    assert main(["solve", ROBOT, "--tip-moment", "0", "0.1", "0", "--plot", str(png)]) == 0
+    assert main(["solve", ROBOT, "--tip-moment", "0", "0.1", "0", "--plot", str(png),
+                 "--no-stability"]) == 0
     assert png.stat().st_size > 10_000
 
 

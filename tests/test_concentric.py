@@ -388,8 +388,8 @@ def test_loaded_search_finds_the_free_space_equilibria():
     q = jnp.array([0.0, np.radians(15.0), np.radians(-10.0), -0.38, -0.27, -0.12])
     # The loaded model's step count for both, so the tips agree to rounding.
     free = find_equilibria(robot.free_space(), q, num_guesses=32,
-                           integrator=robot.default_integrator())
-    loaded = find_equilibria(robot, q, num_guesses=32)
+                           integrator=robot.default_integrator(), classify=False)
+    loaded = find_equilibria(robot, q, num_guesses=32, classify=False)
     assert free.count == 5
     assert loaded.count == 5
     order = lambda p: np.asarray(p)[np.lexsort(np.asarray(p).T)]  # noqa: E731
