@@ -66,7 +66,7 @@ def add_simulate_parser(subparsers) -> None:
                    help="BDF-alpha parameter in [-0.5, 0] (0: BDF2, default; -0.5: "
                    "trapezoidal, no numerical damping)")
     p.add_argument("--steps", type=_positive_int, default=16,
-                   help="midpoint-rule steps per segment along the robot (default 16)")
+                   help="RK4 steps per segment along the robot (default 16)")
     p.add_argument("--animate", action="store_true", help="also write simulate.gif")
     p.add_argument("--frames", type=_positive_int, default=40,
                    help="frames of the animation (default 40)")
@@ -252,7 +252,7 @@ def cmd_simulate(args) -> int:
         "duration": num * args.dt,
         "dt": args.dt,
         "steps": num,
-        "grid": f"{args.steps} midpoint-rule steps per segment",
+        "grid": f"{args.steps} RK4 steps per segment",
         "alpha": args.alpha,
         "drag": args.drag,
         "mass_per_length": float(dyn.mass_per_length),

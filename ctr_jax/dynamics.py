@@ -21,9 +21,9 @@ every step; the trapezoidal rule's undamped high frequencies stopped the shootin
 after ~0.5 s of a free vibration (a step whose Newton iteration did not converge,
 reported in `Trajectory.converged`).
 
-The spatial grid is fixed: the explicit midpoint rule with `steps` steps per segment,
-the history stored at every node and half-node where the vector field is evaluated
-(second order in the grid: the coupled tendon model needs fine grids, see the tests).
+The spatial grid is fixed: `steps` RK4 steps per segment, the history stored at every
+stage of every step (the state the vector field sees there), so that the discrete
+motion comes to rest exactly on the static solution of the same grid.
 A trajectory is a `lax.scan` over time steps, differentiable end to end (each step's
 root by the implicit function theorem).
 
@@ -49,14 +49,13 @@ import math
 from collections.abc import Callable
 from typing import ClassVar, NamedTuple
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._core.integrate import FixedStep
+from ._core.integrate import RK4, FixedStep
 from ._core.problem import AbstractRobotModel, Segment
 from ._core.shooting import Newton
 from ._core.solve import solve
@@ -325,15 +324,22 @@ class _Step(AbstractRobotModel):
     """One implicit time step of a [`DynamicRod`][] or [`DynamicTendonRobot`][] as a
     static shooting problem.
 
-    State $[p, R, n, m, q, \\omega]$ (24; $n, m$ spatial): the static model's 18 and
-    the body velocities; unknowns, breakpoints, jumps and distal conditions are the
-    static model's. `history` holds $[v_h, u_h, q_h, \\omega_h]$ at the grid points of
-    every segment $k$, $s = s_k + j\\,h_k/2$ (nodes and half-nodes of the midpoint
-    rule, $j = 0 \\dots 2N$)."""
+    State $[p, R, n, m, q, \\omega, z]$ (25; $n, m$ spatial): the static model's 18,
+    the body velocities and a stage marker $z$; unknowns, breakpoints, jumps and
+    distal conditions are the static model's. `history` holds $[v_h, u_h, q_h,
+    \\omega_h]$ at the four RK4 stages of every step of every segment.
+
+    RK4 evaluates the vector field twice at each half-node, at two different states,
+    and the BDF-α history must be the one of the state the stage sees, else the
+    motion settles beside the static solution (by $O(c_0 h^3)$). The marker tells
+    the stages apart: $dz/ds$ is 1 at nodes and 0 at half-nodes, so in step $n$ (from
+    $z_n = n h/3$) the stages see $z - z_n = 0,\\ h/2,\\ 0,\\ 0$ at
+    $s_n,\\ s_n + h/2,\\ s_n + h/2,\\ s_n + h$, and the last differs from the next
+    step's first ($z_{n+1} = z_n + h/3$). It carries no tangent."""
 
     dyn: DynamicRod | DynamicTendonRobot
     c0: Float[Array, ""]
-    history: Float[Array, "segments grid 12"]
+    history: Float[Array, "segments steps 4 12"]
     steps: int = eqx.field(static=True)
     # The last step's inputs and unknowns (None at t = 0): where Newton from the warm
     # start fails, continuation moves the inputs from the last step's to this one's.
@@ -347,7 +353,7 @@ class _Step(AbstractRobotModel):
 
     @property
     def num_states(self) -> int:
-        return 24
+        return 25
 
     @property
     def num_unknowns(self) -> int:
@@ -365,10 +371,12 @@ class _Step(AbstractRobotModel):
 
     def initial_state(self, unknowns, q, load):
         y = self.static.initial_state(unknowns, q, load)
-        return jnp.concatenate([y, jnp.zeros(6, y.dtype)])
+        return jnp.concatenate([y, jnp.zeros(7, y.dtype)])
 
     def jump(self, k, s, y, q, load):
-        return jnp.concatenate([self.static.jump(k, s, y[:18], q, load), y[18:]])
+        # The marker restarts with every segment.
+        return jnp.concatenate([self.static.jump(k, s, y[:18], q, load), y[18:24],
+                                jnp.zeros(1, y.dtype)])
 
     def residual(self, y_end, q, load):
         return self.static.residual(y_end[:18], q, load)
@@ -400,25 +408,35 @@ class _Step(AbstractRobotModel):
         return y[:3], y[3:12].reshape(3, 3)
 
     def default_integrator(self):
-        # The midpoint rule's two stages see the node's state and the half-node's stage
-        # state, exactly what the history stores: the discrete motion comes to rest on
-        # the static solution of the same grid. (RK4 evaluates two different states at
-        # each half-node, and one history value there leaves a residual motion of
-        # O(c0 h^3).)
-        return FixedStep(solver=diffrax.Midpoint(), steps_per_segment=self.steps)
+        return FixedStep(solver=RK4(), steps_per_segment=self.steps)
 
-    def _history(self, s, segment: Segment):
-        h2 = (segment.end - segment.start) / (2 * self.steps)
-        j = jnp.round((s - segment.start) / jnp.where(h2 > 0, h2, 1.0)).astype(int)
-        return self.history[segment.index, jnp.clip(j, 0, 2 * self.steps)]
+    def _slot(self, s, z, segment: Segment):
+        """(step, stage) of the RK4 evaluation at `s` with marker `z`, and whether `s`
+        is a node."""
+        N = self.steps
+        length = segment.end - segment.start
+        h = jnp.where(length > 0, length / N, 1.0)
+        r2 = jnp.round(2.0 * (s - segment.start) / h).astype(int)
+        half = r2 % 2 == 1
+        n = r2 // 2
+        d = (z - n * h / 3.0) / h
+        first = d > -1.0 / 6.0
+        interval = jnp.where(half | first, n, n - 1)
+        stage = jnp.where(half, jnp.where(d > 0.25, 1, 2), jnp.where(first, 0, 3))
+        return jnp.clip(interval, 0, N - 1), stage, ~half
 
-    def kinematics(self, s, y, segment: Segment):
-        """$v, u, q, \\omega$ and their time derivatives at arc length `s` (a grid
-        point of `segment`) from the state and the history."""
+    def _history(self, s, y, segment: Segment):
+        interval, stage, _ = self._slot(s, y[24], segment)
+        return self.history[segment.index, interval, stage]
+
+    def kinematics(self, s, y, segment: Segment, h=None):
+        """$v, u, q, \\omega$ and their time derivatives at arc length `s` (a stage
+        of `segment`'s steps) from the state and the history there (or `h`)."""
         dyn, rod = self.dyn, self.dyn.backbone
         R = y[3:12].reshape(3, 3)
         n, m, q, w = y[12:15], y[15:18], y[18:21], y[21:24]
-        h = self._history(s, segment)
+        if h is None:
+            h = self._history(s, y, segment)
         e3 = jnp.array([0.0, 0.0, 1.0], y.dtype)
         u_star = rod._precurvature(segment.midpoint)
         Kbt = rod.bending_torsion_stiffness
@@ -462,33 +480,54 @@ class _Step(AbstractRobotModel):
                 (load.distributed_force + f_in, load.distributed_moment + l_in),
             )
             base = dyn.robot.vector_field(s, y[:18], q_act, loaded, segment)
-        return jnp.concatenate([base, q_s, w_s])
+        marker = jnp.where(self._slot(s, y[24], segment)[2], 1.0, 0.0).astype(y.dtype)
+        return jnp.concatenate([base, q_s, w_s, marker[None]])
 
 
-def _grid_values(step: _Step, q, load: Load, states):
-    """$[v, u, q, \\omega]$ (segments, 2N + 1, 12), the states (segments, 2N + 1, 24)
-    and the arc lengths (segments, 2N + 1) at every grid point, from the dense states
-    at the nodes (N + 1 per segment): the half-nodes are the midpoint rule's own stage
-    states, $y_k + \\frac h2 f(s_k, y_k)$."""
+def _stage_values(step: _Step, q, load: Load, states):
+    """$[v, u, q, \\omega]$ at the four RK4 stages of every step (segments, N, 4, 12),
+    recomputed from the dense node states (N + 1 per segment) as the integration
+    formed them; also the nodes' values (segments, N + 1, 12), the states at nodes and
+    half-nodes (segments, 2N + 1, 25; a half-node's by cubic Hermite interpolation,
+    $O(h^4)$) and their arc lengths, for the energies."""
     b = step.breakpoints(q, load)
     N = step.steps
 
     def one(k, a, e, y):
         seg = Segment(k, a, e)
         h = (e - a) / N
-        s_nodes = a + jnp.arange(N + 1) * h
+        s_n = a + jnp.arange(N) * h
         f = jax.vmap(lambda s, yy: step.vector_field(s, yy, q, load, seg))
-        mids = y[:-1] + 0.5 * h * f(s_nodes[:-1], y[:-1])
-        ys = jnp.zeros((2 * N + 1, 24), y.dtype).at[0::2].set(y).at[1::2].set(mids)
+        Y1 = y[:-1]
+        k1 = f(s_n, Y1)
+        Y2 = Y1 + 0.5 * h * k1
+        k2 = f(s_n + 0.5 * h, Y2)
+        Y3 = Y1 + 0.5 * h * k2
+        k3 = f(s_n + 0.5 * h, Y3)
+        Y4 = Y1 + h * k3
+        stages = jnp.stack([Y1, Y2, Y3, Y4], axis=1)
+        s_st = jnp.stack([s_n, s_n + 0.5 * h, s_n + 0.5 * h, s_n + h], axis=1)
+
+        def values(s, yy, hist=None):
+            return jnp.concatenate(step.kinematics(s, yy, seg, hist)[:4])
+
+        vals = jax.vmap(jax.vmap(values))(s_st, stages)
+        # Energies on nodes and half-nodes: the nodes' own states (the last node with
+        # the last step's final-stage history), Hermite half-nodes with the history of
+        # their first half-node stage.
+        f_end = step.vector_field(e, y[-1], q, load, seg)
+        slopes = jnp.concatenate([k1, f_end[None]])
+        mids = 0.5 * (y[:-1] + y[1:]) + 0.125 * h * (slopes[:-1] - slopes[1:])
+        ys = jnp.zeros((2 * N + 1, y.shape[1]), y.dtype).at[0::2].set(y).at[1::2].set(mids)
+        rows = step.history[k]
+        hist = jnp.zeros((2 * N + 1, 12), y.dtype).at[0:-1:2].set(rows[:, 0])
+        hist = hist.at[-1].set(rows[-1, 3]).at[1::2].set(rows[:, 1])
         s_all = a + jnp.arange(2 * N + 1) * (0.5 * h)
-
-        def values(s, yy):
-            return jnp.concatenate(step.kinematics(s, yy, seg)[:4])
-
-        return jax.vmap(values)(s_all, ys), ys, s_all
+        grid = jax.vmap(values)(s_all, ys, hist)
+        return vals, grid, ys, s_all
 
     segments = b.shape[0] - 1
-    nodes = states.reshape(segments, N + 1, 24)
+    nodes = states.reshape(segments, N + 1, states.shape[-1])
     return jax.vmap(one)(jnp.arange(segments), b[:-1], b[1:], nodes)
 
 
@@ -711,7 +750,7 @@ def simulate(
       (N; one per tendon: constant, an array with one row per step, or a function of
       $t$) and at $t = 0$ (default zero: a tension step from rest).
     - `alpha`: BDF-α parameter (0: BDF2; −0.5: trapezoidal, energy conserving).
-    - `steps`: midpoint-rule steps along each segment (fixed grid).
+    - `steps`: RK4 steps along each segment (fixed grid).
     - `newton`: settings of each step's shooting (warm-started).
 
     **Returns:** [`Trajectory`][]; `converged` says whether every step's boundary-value
@@ -766,22 +805,21 @@ def simulate(
 
 @eqx.filter_jit
 def _simulate(dyn, scheme, loads, tensions, initial_load, q0, steps, newton, times):
-    G = 2 * steps + 1
     dtype = jnp.result_type(float)
     S = dyn.static_model.num_segments(initial_load)
     # t = 0: the static equilibrium on the same grid (no rates, no history).
-    static = _Step(dyn, jnp.zeros((), dtype), jnp.zeros((S, G, 12), dtype), steps)
+    static = _Step(dyn, jnp.zeros((), dtype), jnp.zeros((S, steps, 4, 12), dtype), steps)
     sol0 = solve(static, q0, initial_load, check=False)
-    vals0, ys0, s_all0 = _grid_values(static, q0, initial_load, sol0.states)
+    vals0, grid0, ys0, s_all0 = _stage_values(static, q0, initial_load, sol0.states)
 
-    def record(step, sol, vals, ys, s_all, load, q):
-        kin, ela, pot, lengths = _energies(step, vals, ys, s_all, q, load)
+    def record(step, sol, grid, ys, s_all, load, q):
+        kin, ela, pot, lengths = _energies(step, grid, ys, s_all, q, load)
         R = sol.rotation
-        vel = jnp.einsum("nij,nj->ni", R, vals[:, 0::2, _Q].reshape(-1, 3))
+        vel = jnp.einsum("nij,nj->ni", R, sol.states[:, 18:21])
         return (sol.position, R, sol.tip_position, vel, sol.states[0, 12:18], q, lengths,
                 kin, ela, pot, sol.converged, sol.iterations, sol.residual_norm)
 
-    out0 = record(static, sol0, vals0, ys0, s_all0, initial_load, q0)
+    out0 = record(static, sol0, grid0, ys0, s_all0, initial_load, q0)
 
     def advance(carry, inputs):
         y1, y2, yt1, u1, u2, q1, load1 = carry
@@ -792,10 +830,10 @@ def _simulate(dyn, scheme, loads, tensions, initial_load, q0, steps, newton, tim
         # where Newton fails from there, continuation from the last step's inputs and
         # unknowns (`_Step.homotopy`).
         sol = solve(step, q, load, guess=2.0 * u1 - u2, newton=newton, check=False)
-        vals, ys, s_all = _grid_values(step, q, load, sol.states)
+        vals, grid, ys, s_all = _stage_values(step, q, load, sol.states)
         yt = scheme.c0 * vals + history
         return ((vals, y1, yt, sol.unknowns, u1, q, load),
-                record(step, sol, vals, ys, s_all, load, q))
+                record(step, sol, grid, ys, s_all, load, q))
 
     carry0 = (vals0, vals0, jnp.zeros_like(vals0), sol0.unknowns, sol0.unknowns, q0,
               initial_load)

@@ -62,9 +62,8 @@ def test_free_vibration_matches_euler_bernoulli_frequencies():
 
 
 def test_damped_rod_settles_to_the_static_solution():
-    """A tip force applied suddenly to a Kelvin–Voigt damped rod: the motion settles on
-    the static equilibrium of the same grid, and within the grid's discretisation of the
-    static model's."""
+    """A tip force applied suddenly to a Kelvin–Voigt damped rod: the motion overshoots
+    and settles on the static model's equilibrium."""
     dyn = DynamicRod.from_material(0.5, 2e-3, 200e9, 7800.0, poisson_ratio=0.3,
                                    viscosity=2e9, gravity=(0.0, -9.81, 0.0))
     tr = simulate(dyn, duration=1.5, dt=2e-3, load=TIP, alpha=0.0)
@@ -75,12 +74,9 @@ def test_damped_rod_settles_to_the_static_solution():
     static = cj.solve(dyn.rod, None, TIP)
     assert x.max() > float(static.tip_position[0]) * 1.05
     assert float(np.linalg.norm(tr.velocity[-1], axis=-1).max()) < 1e-4  # from ~0.1 m/s
-    np.testing.assert_allclose(settled, static.tip_position, atol=1e-5)
-    fine = simulate(dyn, duration=1.5, dt=2e-3, load=TIP, alpha=0.0, steps=80)
-    # The grid's own error halves twice as the steps double (second order).
-    e40 = np.linalg.norm(settled - static.tip_position)
-    e80 = np.linalg.norm(np.asarray(fine.tip_position[-1]) - static.tip_position)
-    assert e80 < 0.35 * e40, (e40, e80)
+    # RK4 on the grid: the settled tip is the static model's (its own default
+    # integrator) to well below a micrometre.
+    np.testing.assert_allclose(settled, static.tip_position, atol=1e-6)
 
 
 def test_trajectory_gradient_matches_finite_differences():

@@ -4,7 +4,6 @@ tension is the rod, a ramped tension settles on the static model's solution, and
 
 import json
 
-import diffrax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -42,23 +41,26 @@ def test_an_untensioned_tendon_robot_moves_as_the_rod():
 def test_ramped_tension_settles_on_the_static_solution(model):
     """The 4.4.1 prototype's backbone with a straight and the helical tendon, 1 N on
     each, ramped over 50 ms, drag 1 N·s/m²: the tip overshoots and comes to rest on the
-    static model's solution on the same grid within 1e-6 m."""
+    static model's solution (its own default integrator) within 1e-6 m, and on the
+    static solution of the same grid to 2e-8 m."""
     robot = TendonRobot(PROTO.backbone, [StraightRoute(jnp.array([0.008, 0.0])),
                                          PROTO.routes[4]], tendon_model=model)
     dyn = DynamicTendonRobot.from_robot(robot, drag=1.0)
     tau = jnp.array([1.0, 1.0])
-    tr = simulate(dyn, duration=1.5, dt=5e-3, steps=16,
+    steps = 24
+    tr = simulate(dyn, duration=1.5, dt=5e-3, steps=steps,
                   tension=lambda t: tau * jnp.minimum(t / 0.05, 1.0))
     assert bool(np.all(tr.converged))
     np.testing.assert_allclose(tr.tension[-1], tau)
-    static = cj.solve(robot, tau, integrator=FixedStep(solver=diffrax.Midpoint(),
-                                                       steps_per_segment=16))
+    static = cj.solve(robot, tau)
+    same_grid = cj.solve(robot, tau, integrator=FixedStep(steps_per_segment=steps))
     start = np.asarray(tr.tip_position[0])
     travel = np.linalg.norm(np.asarray(static.tip_position) - start)
     overshoot = np.max(np.linalg.norm(np.asarray(tr.tip_position) - start, axis=1))
     assert travel > 0.05 and overshoot > 1.04 * travel
+    np.testing.assert_allclose(tr.tip_position[-1], same_grid.tip_position, atol=2e-8)
     np.testing.assert_allclose(tr.tip_position[-1], static.tip_position, atol=1e-6)
-    assert float(np.max(np.linalg.norm(tr.velocity[-1], axis=-1))) < 1e-5
+    assert float(np.max(np.linalg.norm(tr.velocity[-1], axis=-1))) < 1e-6
 
 
 def test_tension_schedules_are_checked():
