@@ -179,7 +179,8 @@ def _dynamic_model(model, args):
             return DynamicRod.from_rod(model, mass_per_length=args.mass_per_length,
                                        drag=args.drag)
     except ValueError as e:
-        raise CliError(f"{args.robot}: {e}") from None
+        message = str(e).replace("give mass_per_length", "give --mass-per-length")
+        raise CliError(f"{args.robot}: {message}") from None
     raise CliError(f"{args.robot}: simulate supports rod and tendon robots, not "
                    f"{type(model).__name__}")
 

@@ -113,3 +113,43 @@ def test_a_step_too_small_for_shooting_is_refused():
     assert math.isclose(shooting_length_ratio(DYN, BDFAlpha(dt)), 16.0, rel_tol=1e-9)
     with pytest.raises(ValueError, match="too small for shooting"):
         simulate(DYN, duration=0.01, dt=0.9 * dt)
+
+
+def _peaks(tr):
+    """Times and heights of the positive peaks of the tip's x about its late mean."""
+    x = np.asarray(tr.tip_position[:, 0])
+    t = np.asarray(tr.t)
+    x = x - x[x.size // 2:].mean()
+    i = np.where((x[1:-1] > x[:-2]) & (x[1:-1] >= x[2:]) & (x[1:-1] > 0))[0] + 1
+    return t[i], x[i]
+
+
+def test_energy_over_a_hundred_periods_near_the_conservative_setting():
+    """No damping, BDF-α at α = −0.45 (near the trapezoidal rule's −0.5): over 100
+    periods of the first mode (17.7 s, 11,800 steps of 1.5 ms) the total energy never
+    rises above its initial value and loses less than 3.5 % (measured: 2.9 %; 3.3 % at
+    α = −0.4), BDF-α's numerical damping, mostly of the higher modes."""
+    tr = simulate(DYN, duration=17.7, dt=1.5e-3, initial_load=TIP, alpha=-0.45, steps=20)
+    assert bool(np.all(tr.converged))
+    E = np.asarray(tr.total_energy[1:])
+    assert np.all(E <= E[0] * (1 + 1e-9))
+    assert (E[0] - E[-1]) / E[0] < 0.035
+
+
+def test_kelvin_voigt_damping_decays_at_its_modal_rate():
+    """Kelvin–Voigt damping μ gives mode n the decay rate $σ_n = μ ω_n^2 / (2E)$
+    (modal damping proportional to stiffness): the first mode's envelope, less the
+    scheme's own decay without damping, decays at that rate within 2 % (measured
+    −0.5 %)."""
+    mu = 2e8
+    damped = DynamicRod.from_material(0.5, 2e-3, 200e9, 7800.0, poisson_ratio=0.3,
+                                      viscosity=mu)
+    rates = []
+    for dyn in (DYN, damped):
+        tp, xp = _peaks(simulate(dyn, duration=3.0, dt=1.5e-3, initial_load=TIP,
+                                 alpha=-0.4, steps=20))
+        rates.append(-np.polyfit(tp, np.log(xp), 1)[0])
+    w1 = 2 * math.pi * DYN.natural_frequencies(1)[0]
+    predicted = mu * w1**2 / (2 * 200e9)
+    assert abs(rates[0]) < 0.01 * predicted
+    assert abs((rates[1] - rates[0]) / predicted - 1) < 0.02, (rates, predicted)
