@@ -153,3 +153,31 @@ def test_kelvin_voigt_damping_decays_at_its_modal_rate():
     predicted = mu * w1**2 / (2 * 200e9)
     assert abs(rates[0]) < 0.01 * predicted
     assert abs((rates[1] - rates[0]) / predicted - 1) < 0.02, (rates, predicted)
+
+
+def test_linear_momentum_balance_of_the_whole_rod():
+    """$\\frac{d}{dt}\\int_0^\\ell \\rho A\\, p_t\\, ds = F_\\ell + \\int_0^\\ell f\\, ds - n(0)$:
+    under a smoothly applied tip force and its own weight, the rod's momentum (Simpson
+    over the nodes, central differences in time) changes at the rate of the net
+    external force, tip load, weight and base reaction, within 0.5 % of that rate's
+    peak (measured 0.30 % at 2 ms, 0.16 % at 1.5 ms: second order in the step)."""
+    dyn = DynamicRod.from_material(0.5, 2e-3, 200e9, 7800.0, poisson_ratio=0.3,
+                                   gravity=(0.0, -9.81, 0.0))
+    F = jnp.array([0.2, 0.0, 0.0])
+
+    def load(t):
+        return cj.Load(tip_force=F * 0.5 * (1 - jnp.cos(jnp.pi * jnp.minimum(t / 0.1, 1.0))))
+
+    dt = 2e-3
+    tr = simulate(dyn, duration=0.4, dt=dt, load=load, steps=20)
+    assert bool(np.all(tr.converged))
+    s, v = np.asarray(tr.s), np.asarray(tr.velocity)
+    w = np.ones(s.size)
+    w[1:-1:2], w[2:-1:2] = 4.0, 2.0
+    P = float(dyn.mass_per_length) * (s[1] - s[0]) / 3 * np.einsum("j,kjd->kd", w, v)
+    rate = (P[2:] - P[:-2]) / (2 * dt)
+    t = jnp.asarray(tr.t[1:-1])
+    force = np.asarray(jax.vmap(load)(t).tip_force) + 0.5 * np.asarray(
+        dyn.rod.weight_per_length)[None, :] - np.asarray(tr.base_wrench[1:-1, :3])
+    assert np.abs(rate).max() > 0.1
+    assert np.abs(rate - force).max() < 5e-3 * np.abs(rate).max()
