@@ -515,7 +515,9 @@ def _stage_values(step: _Step, q, load: Load, states):
         # Energies on nodes and half-nodes: the nodes' own states (the last node with
         # the last step's final-stage history), Hermite half-nodes with the history of
         # their first half-node stage.
-        f_end = step.vector_field(e, y[-1], q, load, seg)
+        # The last node's slope with the history its last stage saw there (the marker
+        # of the last step's start selects it).
+        f_end = step.vector_field(e, y[-1].at[24].set(y[-2, 24]), q, load, seg)
         slopes = jnp.concatenate([k1, f_end[None]])
         mids = 0.5 * (y[:-1] + y[1:]) + 0.125 * h * (slopes[:-1] - slopes[1:])
         ys = jnp.zeros((2 * N + 1, y.shape[1]), y.dtype).at[0::2].set(y).at[1::2].set(mids)
