@@ -231,8 +231,8 @@ def cmd_simulate(args) -> int:
         raise CliError(str(e)) from None
     wall = time.perf_counter() - start
     tr_np = {k: np.asarray(v) for k, v in tr._asdict().items()}
-    np.savez_compressed(out / "trajectory.npz", **tr_np,
-                        total_energy=np.asarray(tr.total_energy))
+    total_energy = np.asarray(tr.total_energy)
+    np.savez_compressed(out / "trajectory.npz", **tr_np, total_energy=total_energy)
     m = model.num_actuators
     with open(out / "tip.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -244,7 +244,7 @@ def cmd_simulate(args) -> int:
                         *(f"{v:.10g}" for v in tr_np["tension"][k]),
                         *(f"{v:.10g}" for v in force[k]),
                         f"{tr_np['kinetic_energy'][k]:.10g}",
-                        f"{np.asarray(tr.total_energy)[k]:.10g}", int(tr_np["converged"][k])])
+                        f"{total_energy[k]:.10g}", int(tr_np["converged"][k])])
     conv = tr_np["converged"].astype(bool)
     tip = tr_np["tip_position"]
     excursion = float(np.nanmax(np.linalg.norm(tip - tip[0], axis=1)))

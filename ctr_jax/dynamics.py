@@ -487,9 +487,9 @@ class _Step(AbstractRobotModel):
 def _stage_values(step: _Step, q, load: Load, states):
     """$[v, u, q, \\omega]$ at the four RK4 stages of every step (segments, N, 4, 12),
     recomputed from the dense node states (N + 1 per segment) as the integration
-    formed them; also the nodes' values (segments, N + 1, 12), the states at nodes and
-    half-nodes (segments, 2N + 1, 25; a half-node's by cubic Hermite interpolation,
-    $O(h^4)$) and their arc lengths, for the energies."""
+    formed them; and, for the energies, the same values, the states and the arc
+    lengths at nodes and half-nodes (segments, 2N + 1, ...; a half-node's state by
+    cubic Hermite interpolation, $O(h^4)$)."""
     b = step.breakpoints(q, load)
     N = step.steps
 
@@ -513,10 +513,9 @@ def _stage_values(step: _Step, q, load: Load, states):
 
         vals = jax.vmap(jax.vmap(values))(s_st, stages)
         # Energies on nodes and half-nodes: the nodes' own states (the last node with
-        # the last step's final-stage history), Hermite half-nodes with the history of
-        # their first half-node stage.
-        # The last node's slope with the history its last stage saw there (the marker
-        # of the last step's start selects it).
+        # the last step's final-stage history, which the marker of the last step's
+        # start selects for its slope), Hermite half-nodes with the history of their
+        # first half-node stage.
         f_end = step.vector_field(e, y[-1].at[24].set(y[-2, 24]), q, load, seg)
         slopes = jnp.concatenate([k1, f_end[None]])
         mids = 0.5 * (y[:-1] + y[1:]) + 0.125 * h * (slopes[:-1] - slopes[1:])
@@ -581,11 +580,10 @@ def _simpson(values, h2):
     return jnp.sum(h * per_segment, axis=0)
 
 
-def _tendon_lengths(step: _Step, vals, s_all, b):
+def _tendon_lengths(step: _Step, vals, s_all, b, h2):
     """Path length of every tendon (eq. 4.8: $\\|\\dot p_i\\| = \\|v + \\hat u r_i +
     \\dot r_i\\|$ integrated where the tendon runs), shape (tendons,)."""
     robot = step.dyn.robot
-    h2 = (b[1:] - b[:-1]) / (2 * step.steps)
     X = jax.vmap(jax.vmap(lambda s: route_samples(robot.routes, s)))(s_all)
     rx, ry, dx, dy = X[:, :, 0], X[:, :, 1], X[:, :, 2], X[:, :, 3]  # (S, G, tendons)
     v, u = vals[..., _V], vals[..., _U]
@@ -622,7 +620,7 @@ def _energies(step: _Step, vals, ys, s_all, q, load: Load):
         pot = pot - jnp.sum(load.point_forces * flat_p[at])
     lengths = jnp.zeros(0, vals.dtype)
     if isinstance(dyn, DynamicTendonRobot):
-        lengths = _tendon_lengths(step, vals, s_all, b)
+        lengths = _tendon_lengths(step, vals, s_all, b, h2)
         pot = pot + jnp.dot(q, lengths)
     return _simpson(kin, h2), _simpson(ela, h2), pot, lengths
 
