@@ -1,3 +1,4 @@
+import gc
 import os
 
 import jax
@@ -17,3 +18,20 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 def _float64():
     assert jax.config.jax_enable_x64
     yield
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs():
+    """Drop every compiled program when a test module ends.
+
+    On the CPU each compiled XLA program keeps a few memory mappings of its machine
+    code alive for as long as JAX's caches hold it. The whole suite compiles thousands
+    of programs, which grows the process past Linux's default limit of 65,530 mappings
+    (`vm.max_map_count`); the next allocation then fails inside the compiler and the
+    interpreter dies with a segmentation fault (seen at about 80 % of the suite). Each
+    module keeps its own programs while it runs, so this costs only the compiles that
+    two modules would otherwise share.
+    """
+    yield
+    jax.clear_caches()
+    gc.collect()
