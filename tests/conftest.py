@@ -33,5 +33,26 @@ def _free_compiled_programs():
     two modules would otherwise share.
     """
     yield
+    _free()
+
+
+_MAPPINGS_LIMIT = 20_000  # under a third of the kernel's default limit of 65,530
+
+
+@pytest.fixture(autouse=True)
+def _free_compiled_programs_when_many():
+    """Within a module too, once the mappings near a third of the limit (a module of
+    many large programs; read from /proc where there is one)."""
+    yield
+    try:
+        with open("/proc/self/maps") as maps:
+            count = sum(1 for _ in maps)
+    except OSError:
+        return
+    if count > _MAPPINGS_LIMIT:
+        _free()
+
+
+def _free():
     jax.clear_caches()
     gc.collect()
