@@ -54,7 +54,7 @@ def random_actuations(model, n, seed=0):
 
 
 def _models():
-    from ctr_jax.io import load_robot
+    from ctr_jax.robot_files import load_robot
 
     loaded = load_robot(ROBOT)
     return loaded.free_space(), loaded

@@ -55,7 +55,7 @@ def build(points):
     table = ROOT / "robots" / "table5_1.toml"
     try:
         import ctr_jax.models.concentric  # noqa: F401
-        from ctr_jax.io import load_robot
+        from ctr_jax.robot_files import load_robot
 
         have_ctr = table.exists()
     except ImportError:

@@ -58,7 +58,7 @@ def build_ctr():
     import inspect
 
     from ctr_jax import Load, workspace
-    from ctr_jax.io import load_robot
+    from ctr_jax.robot_files import load_robot
 
     model = load_robot("table5_1")  # a LoadedConcentricTubeRobot (model = "loaded")
     integrator = inspect.signature(workspace.sample).parameters["integrator"].default

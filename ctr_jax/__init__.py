@@ -18,8 +18,8 @@ except importlib.metadata.PackageNotFoundError:  # running from a source tree
 # The public names are imported on first use (PEP 562), so that `import ctr_jax` and the
 # command line's `--help` do not pay for importing JAX.
 _SUBMODULES = frozenset(
-    {"analytic", "calibration", "control", "dynamics", "equilibria", "io", "sensing",
-     "stability", "workspace"}
+    {"analytic", "calibration", "control", "dynamics", "equilibria", "io", "robot_files",
+     "sensing", "stability", "workspace"}
 )
 _ATTRIBUTES = {
     "lie": ("._lie", None),
@@ -39,10 +39,10 @@ _ATTRIBUTES = {
     "solve": ("._core.solve", "solve"),
     "check_inputs": ("._core.solve", "check_inputs"),
     "Load": ("._load", "Load"),
-    "RobotFileError": ("._schema", "RobotFileError"),
+    "RobotFileError": (".robot_files", "RobotFileError"),
     "find_equilibria": (".equilibria", "find_equilibria"),
     "follow_path": (".equilibria", "follow_path"),
-    "load_robot": (".io", "load_robot"),
+    "load_robot": (".robot_files", "load_robot"),
     "Jacobians": (".jacobians", "Jacobians"),
     "jacobian_json": (".jacobians", "jacobian_json"),
     "jacobians": (".jacobians", "jacobians"),

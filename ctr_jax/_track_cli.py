@@ -57,7 +57,7 @@ def add_track_parser(subparsers) -> None:
 
 def resolve_trajectory(path) -> Path:
     """`path` itself if it exists, else a built-in trajectory of that name."""
-    from .io import resolve_builtin
+    from .robot_files import resolve_builtin
 
     return resolve_builtin(path, ".csv")
 

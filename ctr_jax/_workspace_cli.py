@@ -51,7 +51,7 @@ def cmd_workspace(args) -> int:
     """Run `ctr-jax workspace`; returns the exit status (0; bad input raises)."""
     from ._load import Load
     from .cli import CliError
-    from .io import load_robot
+    from .robot_files import load_robot
     from .workspace import SUMMARY, sample
 
     if args.samples is None or args.samples <= 0:

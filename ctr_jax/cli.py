@@ -133,7 +133,7 @@ def _configure_jax():
 
 
 def _load_model(path):
-    from .io import load_robot
+    from .robot_files import load_robot
 
     return load_robot(path)
 
@@ -342,9 +342,10 @@ def builtin_robot_lines() -> list[str]:
     (read from the files: no model is built)."""
     import tomllib
 
-    folder = Path(__file__).parent / "robots"  # io.BUILTIN_DIR, without importing JAX
+    from .robot_files import BUILTIN_DIR  # imports no JAX
+
     lines = []
-    for path in sorted(folder.glob("*.toml")):
+    for path in sorted(BUILTIN_DIR.glob("*.toml")):
         name, text = path.stem, path.read_text(encoding="utf-8")
         data = tomllib.loads(text)
         kind = data.get("type", "?") + (f" ({data['model']})" if "model" in data else "")
@@ -393,7 +394,7 @@ def cmd_check(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from .io import resolve_robot_path
+    from .robot_files import resolve_robot_path
     from .workspace import PLOT, run_demo
 
     try:
@@ -414,7 +415,7 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return EXIT_BAD_INPUT
-    from ._schema import RobotFileError
+    from .robot_files import RobotFileError
 
     if args.command == "robots":  # no JAX
         return cmd_robots(args)

@@ -5,7 +5,7 @@ tip goes.
 import jax
 jax.config.update("jax_enable_x64", True)
 from ctr_jax import workspace
-from ctr_jax.io import load_robot
+from ctr_jax import load_robot
 
 robot = load_robot("robots/table5_1.toml")
 result = workspace.sample(robot, 10_000, scheme="sobol", out="ws")   # or out=None
@@ -992,7 +992,7 @@ def run_demo(out_dir="ctr-jax-demo", *, robot_file=None, samples: int | None = N
 
         model, load, default_samples, title = demo_robot()
     else:
-        from .io import load_robot
+        from .robot_files import load_robot
 
         model, load, default_samples = load_robot(robot_file), Load(), 2000
         free_space = getattr(model, "free_space", None)

@@ -11,7 +11,7 @@ import pytest
 
 from ctr_jax import FixedStep, Load, analytic, solve
 from ctr_jax.equilibria import find_equilibria, follow_path
-from ctr_jax.io import load_robot
+from ctr_jax.robot_files import load_robot
 
 ROBOT = load_robot(Path(__file__).resolve().parents[1] / "robots" / "table3_1.toml")
 OVERLAP = 0.140  # the outer tube's length: both tubes curved over [0, 0.14]

@@ -45,7 +45,7 @@ def test_solve_json_matches_the_elastica(capsys):
 
 
 def test_actuator_labels_name_units():
-    from ctr_jax.io import load_robot
+    from ctr_jax.robot_files import load_robot
 
     assert load_robot("table5_1").actuator_labels() == (
         [(f"alpha_{i}", "rad") for i in (1, 2, 3)] + [(f"beta_{i}", "m") for i in (1, 2, 3)])
@@ -270,7 +270,7 @@ def test_robots_lists_every_builtin_without_jax():
         [sys.executable, "-c", "import sys; from ctr_jax.cli import main; main(['robots']);"
          " print('jax' in sys.modules)"], capture_output=True, text=True, timeout=120)
     lines = proc.stdout.strip().splitlines()
-    from ctr_jax.io import builtin_robots
+    from ctr_jax.robot_files import builtin_robots
 
     assert [line.split()[0] for line in lines[:-1]] == builtin_robots()
     assert "table5_1" in proc.stdout and "Dissertation Table 5.1" in proc.stdout

@@ -12,9 +12,7 @@ import numpy as np
 import pytest
 from helpers import central_difference
 
-from ctr_jax import FixedStep, Load, Rod, solve
-from ctr_jax._schema import RobotFileError
-from ctr_jax.io import load_robot, robot_from_dict
+from ctr_jax import FixedStep, Load, RobotFileError, Rod, solve
 from ctr_jax.models.concentric import (
     ConcentricTubeRobot,
     LoadedConcentricTubeRobot,
@@ -22,6 +20,7 @@ from ctr_jax.models.concentric import (
     Tube,
     make_robot,
 )
+from ctr_jax.robot_files import load_robot, robot_from_dict
 
 ROBOTS = Path(__file__).resolve().parents[1] / "robots"
 

@@ -440,7 +440,7 @@ SLOW = pytest.mark.skipif(
 
 
 def _robot_case(name):
-    from ctr_jax.io import load_robot
+    from ctr_jax.robot_files import load_robot
 
     model = load_robot(ROOT / "robots" / name)
     if name == "table5_1.toml":

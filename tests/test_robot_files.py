@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import ctr_jax as cj
-from ctr_jax.io import RobotFileError, load_robot
+from ctr_jax.robot_files import RobotFileError, load_robot
 
 GOOD = """type = "rod"
 [rod]

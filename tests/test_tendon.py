@@ -17,10 +17,8 @@ import numpy as np
 import pytest
 from helpers import central_difference
 
-from ctr_jax import FixedStep, Load, Rod, solve
+from ctr_jax import FixedStep, Load, RobotFileError, Rod, solve
 from ctr_jax._lie import vee
-from ctr_jax._schema import RobotFileError
-from ctr_jax.io import load_robot, robot_from_dict
 from ctr_jax.models.tendon import (
     HelicalRoute,
     PolynomialAngleRoute,
@@ -29,6 +27,7 @@ from ctr_jax.models.tendon import (
     TendonRobot,
 )
 from ctr_jax.models.tendon_routes import route_samples
+from ctr_jax.robot_files import load_robot, robot_from_dict
 
 ROBOTS = Path(__file__).resolve().parent.parent / "robots"
 

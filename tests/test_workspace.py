@@ -28,7 +28,7 @@ import ctr_jax
 from ctr_jax import AbstractRobotModel, workspace
 from ctr_jax._core import batch
 from ctr_jax._workspace_sequences import halton, sobol
-from ctr_jax.io import load_robot
+from ctr_jax.robot_files import load_robot
 
 CHUNK = 8
 INTEGRATOR = ctr_jax.FixedStep(steps_per_segment=8)
