@@ -61,7 +61,7 @@ class ScipyConcentricTubeRobot:
         """The numbers of a ctr_jax concentric-tube model (constant precurvature only)."""
         kappa = []
         for p in model.precurvatures:
-            if not getattr(p, "is_planar_x", False):
+            if type(p).__name__ != "ConstantPrecurvature":
                 raise ValueError(f"only constant precurvature is supported, got {p!r}")
             kappa.append(float(p.curvature))
 

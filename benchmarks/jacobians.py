@@ -164,7 +164,7 @@ def main():
     import equinox as eqx
 
     import ctr_jax as ctr
-    jac = importlib.import_module("ctr_jax.jacobians")  # the module
+    jac = importlib.import_module("ctr_jax._jacobians")
     from ctr_jax._core.sensitivity import shoot_propagated
     from ctr_jax._core.shooting import shoot
 
@@ -385,7 +385,7 @@ def batched_throughput(model, Q, loads, solved, ok, integrator, newton, points):
     import jax
     import jax.numpy as jnp
 
-    jac = importlib.import_module("ctr_jax.jacobians")  # the module
+    jac = importlib.import_module("ctr_jax._jacobians")
 
     load_b = jax.tree.map(lambda *xs: jnp.stack(xs), *loads)
 

@@ -2,8 +2,6 @@
 
 import importlib
 import importlib.metadata
-import sys
-import types
 
 from . import _xla
 
@@ -18,11 +16,10 @@ except importlib.metadata.PackageNotFoundError:  # running from a source tree
 # The public names are imported on first use (PEP 562), so that `import ctr_jax` and the
 # command line's `--help` do not pay for importing JAX.
 _SUBMODULES = frozenset(
-    {"analytic", "calibration", "control", "dynamics", "equilibria", "io", "robot_files",
-     "sensing", "stability", "workspace"}
+    {"analytic", "calibration", "control", "dynamics", "equilibria", "io", "lie",
+     "robot_files", "sensing", "stability", "workspace"}
 )
 _ATTRIBUTES = {
-    "lie": ("._lie", None),
     "enable_compilation_cache": ("._cache", "enable_compilation_cache"),
     "BatchSolution": ("._core.batch", "BatchSolution"),
     "solve_batch": ("._core.batch", "solve_batch"),
@@ -43,9 +40,10 @@ _ATTRIBUTES = {
     "find_equilibria": (".equilibria", "find_equilibria"),
     "follow_path": (".equilibria", "follow_path"),
     "load_robot": (".robot_files", "load_robot"),
-    "Jacobians": (".jacobians", "Jacobians"),
-    "jacobian_json": (".jacobians", "jacobian_json"),
-    "jacobians": (".jacobians", "jacobians"),
+    "Jacobians": ("._jacobians", "Jacobians"),
+    "jacobian_json": ("._jacobians", "jacobian_json"),
+    "jacobians": ("._jacobians", "jacobians"),
+    "work_conjugate_compliance": ("._jacobians", "work_conjugate_compliance"),
     "AbstractConcentricTubeRobot": (".models.concentric", "AbstractConcentricTubeRobot"),
     "ConcentricTubeRobot": (".models.concentric", "ConcentricTubeRobot"),
     "ConstantPrecurvature": (".models.concentric", "ConstantPrecurvature"),
@@ -83,22 +81,6 @@ def __getattr__(name):
 
 def __dir__():
     return sorted(set(globals()) | _SUBMODULES | set(_ATTRIBUTES))
-
-
-class _Package(types.ModuleType):
-    """`ctr_jax.jacobians` is the function, as before the names were lazy: importing
-    the submodule of the same name (which Python binds on the package) keeps the
-    function there."""
-
-    def __setattr__(self, name, value):
-        if name in _FUNCTION_OVER_MODULE and isinstance(value, types.ModuleType):
-            value = getattr(value, name)
-        super().__setattr__(name, value)
-
-
-# Public functions that share their name with a submodule.
-_FUNCTION_OVER_MODULE = frozenset({"jacobians"})
-sys.modules[__name__].__class__ = _Package
 
 
 __all__ = [
@@ -152,5 +134,6 @@ __all__ = [
     "solve",
     "solve_batch",
     "stability",
+    "work_conjugate_compliance",
     "workspace",
 ]

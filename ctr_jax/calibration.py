@@ -29,8 +29,8 @@ from ._core.integrate import AbstractIntegrator, batched_integrator, resolve_int
 from ._core.problem import AbstractRobotModel
 from ._core.shooting import Newton
 from ._core.solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON, solve
-from ._lie import euler_xyz
 from ._load import Load
+from .lie import euler_xyz
 
 # --------------------------------------------------------------------------------------
 # Parametrisations of free parameters

@@ -221,7 +221,7 @@ def cmd_solve(args) -> int:
 def cmd_jacobian(args) -> int:
     import numpy as np
 
-    from .jacobians import jacobian_json, jacobians
+    from ._jacobians import jacobian_json, jacobians
 
     model = _load_model(args.robot)
     q = _actuation(model, args)

@@ -32,8 +32,8 @@ from ._core.integrate import AbstractIntegrator, ModelDefault
 from ._core.problem import AbstractRobotModel
 from ._core.shooting import Newton
 from ._core.solve import DEFAULT_NEWTON
-from ._lie import exp_so3, log_so3, vee
 from ._load import Load
+from .lie import exp_so3, log_so3, vee
 from .realtime import RealtimeResult, realtime_solver
 
 # --- the damped-least-squares step ----------------------------------------------------
@@ -108,7 +108,7 @@ def _unit_damping(model, load, W0, integrator=None):
     """$\\mathrm{diag}(J^T W_0 J)$ with the body Jacobian at the default actuation: the
     tracking weight of each actuator's own tip motion (floored at 1e-12 of the largest,
     so an actuator that moves nothing still gets some damping)."""
-    from .jacobians import jacobians
+    from ._jacobians import jacobians
 
     options = {} if integrator is None else {"integrator": integrator}
     jac = jacobians(model, model.default_actuation(), Load() if load is None else load,

@@ -59,8 +59,8 @@ from ._core.integrate import RK4, FixedStep
 from ._core.problem import AbstractRobotModel, Segment
 from ._core.shooting import Newton
 from ._core.solve import solve
-from ._lie import cross, hat, transpose_times
 from ._load import Load
+from .lie import cross, hat, transpose_times
 from .models._sections import circular_section
 from .models.rod import Rod
 from .models.tendon import TendonRobot

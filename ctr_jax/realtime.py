@@ -41,8 +41,8 @@ from ._core.sensitivity import (
 )
 from ._core.shooting import Newton, _newton_step, _norm, _scaled_residual
 from ._core.solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON
+from ._jacobians import with_probe_loads
 from ._load import Load
-from .jacobians import with_probe_loads
 
 
 class RealtimeResult(eqx.Module):

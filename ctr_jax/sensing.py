@@ -51,8 +51,8 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ._core.problem import AbstractRobotModel
-from ._lie import exp_so3, log_so3, spatial_twist_from_pose
 from ._load import Load
+from .lie import exp_so3, log_so3, spatial_twist_from_pose
 from .realtime import realtime_solver
 
 PoseKind = Literal["planar", "position", "pose"]
@@ -226,7 +226,7 @@ def pose_covariance(
     Raises `ValueError` for a covariance of the wrong shape, asymmetric or not positive
     semi-definite, and `RuntimeError` when the configuration does not converge.
     """
-    from .jacobians import jacobians
+    from ._jacobians import jacobians
 
     _check_kind(kind)
     load = Load() if load is None else load

@@ -219,8 +219,8 @@ def _variants():
     with a precurved section, tabulated, helical and straight routes, two tendons
     ending early (jumps of the coupled model) and distributed and point loads."""
     from ctr_jax import PolynomialPrecurvature, TabulatedPrecurvature, Tube
-    from ctr_jax._lie import euler_xyz
     from ctr_jax._workspace_demo import demo_robot
+    from ctr_jax.lie import euler_xyz
     from ctr_jax.models.tendon import TendonRobot
     from ctr_jax.models.tendon_routes import HelicalRoute, StraightRoute, TabulatedRoute
 

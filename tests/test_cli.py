@@ -174,8 +174,8 @@ def test_help_does_not_import_jax():
             "assert 'jax' not in sys.modules, 'jax imported'\n"
             "assert ctr_jax.Load.__name__ == 'Load' and 'jax' in sys.modules\n"
             "assert 'solve' in dir(ctr_jax)\n"
-            # The function keeps its name after its submodule is imported.
-            "from ctr_jax.jacobians import Jacobians\n"
+            # `ctr_jax.jacobians` is the function; its module is private.
+            "from ctr_jax import Jacobians\n"
             "import ctr_jax.sensing\n"
             "assert callable(ctr_jax.jacobians) and ctr_jax.jacobians.__name__ == 'jacobians'\n")
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -8,7 +8,7 @@ import pytest
 
 import ctr_jax
 from ctr_jax import Load, control
-from ctr_jax._lie import exp_so3
+from ctr_jax.lie import exp_so3
 
 ROBOT = ctr_jax.load_robot("table5_1")
 Q0 = jnp.array([0.3, -0.5, 0.8, -0.25, -0.17, -0.05])

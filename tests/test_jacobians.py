@@ -16,13 +16,9 @@ import pytest
 from jaxtyping import Array, Float
 
 import ctr_jax as ctr
+from ctr_jax import jacobian_json, jacobians, work_conjugate_compliance
 from ctr_jax._core.sensitivity import shoot_propagated
-from ctr_jax._lie import hat, log_se3, make_transform
-from ctr_jax.jacobians import (
-    jacobian_json,
-    jacobians,
-    work_conjugate_compliance,
-)
+from ctr_jax.lie import hat, log_se3, make_transform
 
 INTEGRATOR = ctr.FixedStep(steps_per_segment=16)
 ROOT = Path(__file__).resolve().parents[1]
@@ -486,7 +482,7 @@ def test_finite_differences_agree_at_their_defaults():
     dissertation's) agree with derivative propagation to 1e-5 relative on the actuated
     rod (the base and the perturbed BVPs solved to `BVP_FD_TOL`: at the solve's own
     1e-10 the BVP quotients were 1e-5 and more off)."""
-    from ctr_jax.jacobians import BVP_FD_TOL
+    from ctr_jax._jacobians import BVP_FD_TOL
 
     assert BVP_FD_TOL < 1e-10
     model = _inserted_rod()

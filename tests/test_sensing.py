@@ -323,7 +323,7 @@ def test_pose_difference_and_shift_are_inverse_on_the_rotation_group():
     b = sensing.pose_shift(a, d, "pose")
     np.testing.assert_allclose(sensing.pose_difference(b, a, "pose"), d, atol=1e-12)
     # The orientation part is the spatial rotation from a to b: R_b = exp(d) R_a.
-    from ctr_jax._lie import exp_so3
+    from ctr_jax.lie import exp_so3
 
     np.testing.assert_allclose(exp_so3(b[3:6]), exp_so3(d[3:6]) @ exp_so3(a[3:6]),
                                atol=1e-12)

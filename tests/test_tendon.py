@@ -18,7 +18,7 @@ import pytest
 from helpers import central_difference
 
 from ctr_jax import FixedStep, Load, RobotFileError, Rod, solve
-from ctr_jax._lie import vee
+from ctr_jax.lie import vee
 from ctr_jax.models.tendon import (
     HelicalRoute,
     PolynomialAngleRoute,

@@ -39,8 +39,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._custom_types import Actuation, State, Unknowns
-from .._lie import adjoint, inverse_transform, make_transform, spatial_twist_from_pose
 from .._load import Load
+from ..lie import adjoint, inverse_transform, make_transform, spatial_twist_from_pose
 from .integrate import AbstractIntegrator, resolve_integrator
 from .problem import AbstractRobotModel, Segment
 from .shooting import Newton, ShootingStats

@@ -43,8 +43,8 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .._core.problem import AbstractRobotModel, Segment
-from .._lie import rot_z, rotation_tangents, times_hat, times_hat_rows, transpose_times
 from .._load import Load
+from ..lie import rot_z, rotation_tangents, times_hat, times_hat_rows, transpose_times
 from .concentric_tubes import (
     AbstractPrecurvature,
     ConstantPrecurvature,

@@ -33,11 +33,6 @@ class AbstractPrecurvature(eqx.Module):
         """$du^*/d\\sigma$ (used by the curvature-state form, eq. 3.54)."""
         return jax.jvp(self.__call__, (sigma,), (jnp.ones_like(sigma),))[1]
 
-    @property
-    def is_planar_x(self) -> bool:
-        """True when $u^* = [\\kappa, 0, 0]$ with constant κ (the common case)."""
-        return False
-
 
 class ConstantPrecurvature(AbstractPrecurvature):
     """$u^* = [\\kappa, 0, 0]$: a circular arc bending about the tube's local x axis.
@@ -56,10 +51,6 @@ class ConstantPrecurvature(AbstractPrecurvature):
 
     def derivative(self, sigma):
         return jnp.zeros(3, dtype=jnp.result_type(sigma, self.curvature))
-
-    @property
-    def is_planar_x(self) -> bool:
-        return True
 
 
 class PolynomialPrecurvature(AbstractPrecurvature):
@@ -218,7 +209,3 @@ class Tube(eqx.Module):
     def torsional_stiffness(self) -> Float[Array, ""]:
         """$GJ = 2 G I$ (N·m²)."""
         return 2.0 * self.shear_modulus * self.second_moment
-
-    def precurvature_at(self, sigma) -> Vec3:
-        """$u^*$ at arc length σ from the start of the curved part (zero before it)."""
-        return jnp.where(sigma > 0.0, self.precurvature(jnp.maximum(sigma, 0.0)), 0.0)

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._core.problem import AbstractRobotModel, Segment
-from .._lie import rot_z
+from ..lie import rot_z
 
 
 class PlanarTendonRobot(AbstractRobotModel):

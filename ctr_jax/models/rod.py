@@ -19,7 +19,8 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .._core.problem import AbstractRobotModel, Segment
-from .._lie import (
+from .._load import Load
+from ..lie import (
     cross,
     rotation_tangents,
     times,
@@ -27,7 +28,6 @@ from .._lie import (
     times_hat_rows,
     transpose_times,
 )
-from .._load import Load
 from ._sections import circular_section, shear_modulus_of
 
 
@@ -180,7 +180,7 @@ class Rod(AbstractRobotModel):
         R = y[3:12].reshape(3, 3)
         n = y[12:15]
         v, u = self.strains(y, segment.midpoint)
-        # Products written out (see `ctr_jax._lie.times`): this runs ~10^4 times a solve.
+        # Products written out (see `ctr_jax.lie.times`): this runs ~10^4 times a solve.
         dp = times(R, v) if self.shear_extension else R[:, 2]
         dR = times_hat(R, u[0], u[1], u[2])
         f = load.distributed_force + self.weight_per_length

@@ -31,8 +31,8 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from .._core.problem import AbstractRobotModel, Segment
-from .._lie import times_hat_rows
 from .._load import Load
+from ..lie import times_hat_rows
 from .rod import Rod
 from .tendon_routes import (
     AbstractRoute,

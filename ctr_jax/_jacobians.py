@@ -42,8 +42,8 @@ from ._core.sensitivity import (
     unpack_parameters,
 )
 from ._core.shooting import Newton, implicit_unknowns, shoot
-from ._lie import hat
 from ._load import Load
+from .lie import hat
 
 Method = Literal["propagation", "autodiff", "ivp_fd", "bvp_fd"]
 METHODS: tuple[str, ...] = ("propagation", "autodiff", "ivp_fd", "bvp_fd")
