@@ -44,8 +44,11 @@ class TipMomentRod(AbstractRobotModel):
     def num_segments(self, load):
         return self.rod.num_segments(load)
 
-    def breakpoints(self, q, load):
-        return self.rod.breakpoints(q, load)
+    def transitions(self, q):
+        return self.rod.transitions(q)
+
+    def arc_length(self, q):
+        return self.rod.arc_length(q)
 
     def initial_state(self, unknowns, q, load):
         return self.rod.initial_state(unknowns, q, load)
@@ -63,8 +66,8 @@ class TipMomentRod(AbstractRobotModel):
     def vector_field_rows(self, s, y, data):
         return self.rod.vector_field_rows(s, y, data)
 
-    def jump(self, k, s, y, q, load):
-        return self.rod.jump(k, s, y, q, load)
+    def jump(self, event, s, y, q, load):
+        return self.rod.jump(event, s, y, q, load)
 
     def residual(self, y_end, q, load):
         zero = jnp.zeros(3, q.dtype)

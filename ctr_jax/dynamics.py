@@ -64,7 +64,7 @@ from .lie import cross, hat, transpose_times
 from .models._sections import circular_section
 from .models.rod import Rod
 from .models.tendon import TendonRobot
-from .models.tendon_routes import route_samples
+from .models.tendon_routes import route_samples, tendon_tangent
 
 #: Newton for a time step: warm-started from the last step; where that fails (a sudden
 #: change of tension or load), continuation from the last step's inputs.
@@ -169,8 +169,6 @@ class DynamicRod(eqx.Module):
             raise ValueError(f"density = {density!r}: must be a positive number (kg/m^3)")
         if not (viscosity >= 0 and math.isfinite(viscosity)):
             raise ValueError(f"viscosity = {viscosity!r}: must be >= 0 (Pa*s)")
-        if not (drag >= 0 and math.isfinite(drag)):
-            raise ValueError(f"drag = {drag!r}: must be >= 0 (N*s/m^2)")
         area, second_moment = circular_section(outer_diameter, inner_diameter)
         g = jnp.asarray(gravity, dtype=jnp.result_type(float))
         sections = None if not any(curvature) else [(length, tuple(curvature))]
@@ -180,13 +178,14 @@ class DynamicRod(eqx.Module):
             weight_per_length=density * area * g, sections=sections,
         )
         J = jnp.stack([second_moment, second_moment, 2.0 * second_moment])
+        mass, inertia, drag = _mass_inertia_drag(rod, density * area, density * J, drag)
         return cls(
             rod=rod,
-            mass_per_length=jnp.asarray(density * area, float),
-            inertia_per_length=density * J,
+            mass_per_length=mass,
+            inertia_per_length=inertia,
             shear_extension_damping=viscosity * jnp.stack([area, area, 3.0 * area]),
             bending_torsion_damping=viscosity * J,
-            drag=jnp.asarray(drag, float),
+            drag=drag,
         )
 
     @classmethod
@@ -369,13 +368,16 @@ class _Step(AbstractRobotModel):
     def breakpoints(self, q, load):
         return self.static.breakpoints(q, load)
 
+    def events(self, q, load):
+        return self.static.events(q, load)
+
     def initial_state(self, unknowns, q, load):
         y = self.static.initial_state(unknowns, q, load)
         return jnp.concatenate([y, jnp.zeros(7, y.dtype)])
 
-    def jump(self, k, s, y, q, load):
+    def jump(self, event, s, y, q, load):
         # The marker restarts with every segment.
-        return jnp.concatenate([self.static.jump(k, s, y[:18], q, load), y[18:24],
+        return jnp.concatenate([self.static.jump(event, s, y[:18], q, load), y[18:24],
                                 jnp.zeros(1, y.dtype)])
 
     def residual(self, y_end, q, load):
@@ -586,10 +588,9 @@ def _tendon_lengths(step: _Step, vals, s_all, b, h2):
     robot = step.dyn.robot
     X = jax.vmap(jax.vmap(lambda s: route_samples(robot.routes, s)))(s_all)
     rx, ry, dx, dy = X[:, :, 0], X[:, :, 1], X[:, :, 2], X[:, :, 3]  # (S, G, tendons)
-    v, u = vals[..., _V], vals[..., _U]
-    ex = v[..., 0:1] - u[..., 2:3] * ry + dx
-    ey = v[..., 1:2] + u[..., 2:3] * rx + dy
-    ez = v[..., 2:3] + u[..., 0:1] * ry - u[..., 1:2] * rx
+    # Components first, with an axis over the tendons: (3, S, G, 1).
+    v, u = (jnp.moveaxis(vals[..., c], -1, 0)[..., None] for c in (_V, _U))
+    ex, ey, ez = tendon_tangent(u, v, rx, ry, dx, dy)
     speed = jnp.sqrt(ex * ex + ey * ey + ez * ez)
     present = (0.5 * (b[:-1] + b[1:]))[:, None] < robot.ends[None, :]  # (S, tendons)
     return _simpson(jnp.where(present[:, None, :], speed, 0.0), h2)

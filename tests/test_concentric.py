@@ -335,8 +335,8 @@ def test_vmap_over_segment_orders():
     # Two configurations whose breakpoints come in different orders.
     qs = jnp.stack([Q, jnp.array([0.0, 0.5, -0.5, -0.05, -0.02, -0.01])])
     b = jax.vmap(lambda q: FREE.breakpoints(q, Load()))(qs)
-    assert not np.allclose(np.argsort(FREE._interior_candidates(qs[0], Load())),
-                           np.argsort(FREE._interior_candidates(qs[1], Load())))
+    assert not np.allclose(np.argsort(FREE.interior_candidates(qs[0], Load())),
+                           np.argsort(FREE.interior_candidates(qs[1], Load())))
     sols = eqx.filter_vmap(lambda q: _solve(FREE, q))(qs)
     assert bool(jnp.all(sols.converged))
     np.testing.assert_allclose(sols.tip_position[0], _solve(FREE, Q).tip_position, atol=1e-10)

@@ -164,6 +164,35 @@ def test_tendon_ending_mid_length(model):
     assert float(sol.tip_position[0]) > 0.02, "the tendon on +x bends the robot towards +x"
 
 
+@pytest.mark.parametrize("model", ["coupled", "point_moment"])
+def test_point_load_where_a_tendon_ends_is_applied_once(model):
+    # A point load exactly at tendon 0's end: the two breakpoints coincide, and the
+    # core's event record tells the jump which is which, so the termination and the
+    # load are each applied once, the termination first, from the tendon's tangent on
+    # the proximal side. That is the same as a load just beyond the end (a load
+    # doubled or lost would move the tip by centimetres). The coupled model balances
+    # the whole section's wrench, so there a load just before the end agrees too; the
+    # point-moment model's termination follows the curvature, which a point moment
+    # just before the end has changed.
+    robot = MIXED.with_tendon_model(model)
+    q = _q(t0=2.0, t2=1.0)
+
+    def tip(s_point, scale=1.0):
+        load = Load(point_arc_lengths=[s_point],
+                    point_forces=[[0.0, 0.3 * scale, -0.2 * scale]],
+                    point_moments=[[0.0, 0.0, 0.004 * scale]])
+        return np.asarray(_solved(robot, q, load).tip_position)
+
+    at = tip(END_0)
+    np.testing.assert_allclose(at, tip(END_0 + 1e-9), atol=1e-8)
+    before = tip(END_0 - 1e-9)
+    if model == "coupled":
+        np.testing.assert_allclose(at, before, atol=1e-8)
+    else:
+        assert np.linalg.norm(at - before) > 1e-4, "the order matters without coupling"
+    assert np.linalg.norm(at - tip(END_0, 0.0)) > 0.03, "the load moves the tip"
+
+
 # --- coupled versus point-moment model --------------------------------------------------
 
 

@@ -257,9 +257,10 @@ def integrate(
     num_segments = model.num_segments(load)
     y = model.initial_state(unknowns, q, load)
     num_nodes = integrator.nodes_per_segment() if dense else None
+    events = model.events(q, load) if num_segments > 1 else None
     if model.scan_segments:
         return _integrate_scanned(
-            model, integrator, y, q, load, s_break, num_segments, num_nodes
+            model, integrator, y, q, load, s_break, num_segments, num_nodes, events
         )
     s_nodes, y_nodes = [], []
     for k in range(num_segments):
@@ -275,13 +276,15 @@ def integrate(
             s_nodes.append(s0 + jnp.linspace(0.0, 1.0, num_nodes) * h)
             y_nodes.append(nodes)
         if k + 1 < num_segments:
-            y = model.jump(k + 1, s1, y, q, load)
+            y = model.jump(events.at(k + 1), s1, y, q, load)
     if not dense:
         return y, None, None
     return y, jnp.concatenate(s_nodes), jnp.concatenate(y_nodes, axis=0)
 
 
-def _integrate_scanned(model, integrator, y, q, load, s_break, num_segments, num_nodes):
+def _integrate_scanned(
+    model, integrator, y, q, load, s_break, num_segments, num_nodes, events
+):
     """All segments in one `lax.scan` (one copy of the step in the compiled program:
     compile time no longer grows with the number of segments). The segment index
     handed to the model is traced."""
@@ -296,7 +299,9 @@ def _integrate_scanned(model, integrator, y, q, load, s_break, num_segments, num
 
         y_end, nodes = integrator.integrate_segment(vf, y, num_nodes)
         if num_segments > 1:
-            jumped = model.jump(jnp.minimum(k + 1, num_segments - 1), s1, y_end, q, load)
+            jumped = model.jump(
+                events.at(jnp.minimum(k + 1, num_segments - 1)), s1, y_end, q, load
+            )
             y_next = jnp.where(k + 1 < num_segments, jumped, y_end)
         else:
             y_next = y_end
@@ -373,6 +378,7 @@ def integrate_batch(
     num_segments = model.num_segments(one_load)
     num_states = model.num_states
     s_break = jax.vmap(model.breakpoints)(q, load)
+    events = jax.vmap(model.events)(q, load) if num_segments > 1 else None
     y0 = jax.vmap(model.initial_state)(unknowns, q, load)
     rows0 = tuple(y0[:, i] for i in range(num_states))
     n = integrator.steps_per_segment
@@ -440,9 +446,9 @@ def integrate_batch(
         if num_segments > 1:
             y = jnp.stack(rows, axis=1)
             kk = jnp.minimum(k + 1, num_segments - 1)
-            jumped = jax.vmap(lambda yy, qq, ll, ss: model.jump(kk, ss, yy, qq, ll))(
-                y, q, load, s1
-            )
+            jumped = jax.vmap(
+                lambda yy, qq, ll, ss, ev: model.jump(ev.at(kk), ss, yy, qq, ll)
+            )(y, q, load, s1, events)
             y = jnp.where(k + 1 < num_segments, jumped, y)
             rows = tuple(y[:, i] for i in range(num_states))
         return rows, None

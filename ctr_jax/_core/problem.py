@@ -13,7 +13,7 @@ from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import Actuation, Mat3, State, Unknowns, Vec3
 from .._load import Load
@@ -36,6 +36,61 @@ class Segment(NamedTuple):
         return 0.5 * (self.start + self.end)
 
 
+class Event(NamedTuple):
+    """What sits at one interior breakpoint, handed to a model's `jump`.
+
+    The core lists the interior breakpoints as the model's own transitions
+    ([`AbstractRobotModel.transitions`][], in the model's order) followed by the load's
+    point loads, sorts that list once per solve ([`Events`][]), and tells `jump` at
+    breakpoint `index` which entry of the list it is: `transition[j]` is true where the
+    model's transition `j` sits here, `point_load[i]` where the load's point load `i`
+    does; `passed[j]` where transition `j` sat at an earlier breakpoint (a part of the
+    robot that has ended: ask this, not the arc length, which ties at a shared
+    breakpoint). Two candidates at one arc length are two breakpoints (a zero-length
+    segment between them), so each is applied exactly once, transitions first.
+    """
+
+    index: int | Int[Array, ""]  # k, 1 <= k < K (traced when the model scans segments)
+    which: Int[Array, ""]
+    passed: Bool[Array, " transitions"]  # transitions at earlier breakpoints
+    num_transitions: int
+    num_point_loads: int
+
+    @property
+    def transition(self) -> Bool[Array, " transitions"]:
+        return self.which == jnp.arange(self.num_transitions)
+
+    @property
+    def point_load(self) -> Bool[Array, " points"]:
+        return self.which - self.num_transitions == jnp.arange(self.num_point_loads)
+
+    def point_wrench(self, load: Load) -> tuple[Vec3, Vec3]:
+        """Force and moment of the point load at this breakpoint (global frame; zero
+        where a transition sits)."""
+        zero = jnp.zeros(3, load.tip_force.dtype)
+        if not self.num_point_loads:
+            return zero, zero
+        hit = self.point_load[:, None]
+        return (jnp.sum(jnp.where(hit, load.point_forces, 0.0), axis=0),
+                jnp.sum(jnp.where(hit, load.point_moments, 0.0), axis=0))
+
+
+class Events(eqx.Module):
+    """The order of a solve's interior breakpoints: `order[k - 1]` is the position, in
+    [model transitions, point loads], of interior breakpoint `k`. One per solve (a
+    pytree: batched solves map it)."""
+
+    order: Int[Array, " interior"]
+    rank: Int[Array, " interior"]  # the inverse permutation: candidate -> position
+    num_transitions: int = eqx.field(static=True)
+    num_point_loads: int = eqx.field(static=True)
+
+    def at(self, k) -> Event:
+        passed = self.rank[: self.num_transitions] < k - 1
+        return Event(k, self.order[k - 1], passed, self.num_transitions,
+                     self.num_point_loads)
+
+
 class AbstractRobotModel(eqx.Module):
     """A continuum-robot model as a shooting problem.
 
@@ -49,7 +104,7 @@ class AbstractRobotModel(eqx.Module):
 
     scan_segments: ClassVar[bool] = False
     """Integrate all segments in one `lax.scan` (much faster to compile). A model that
-    sets it receives a traced `Segment.index` and a traced `k` in `jump`, so it must
+    sets it receives a traced `Segment.index` and a traced `event.index` in `jump`, so it must
     not branch on them in Python."""
 
     # --- structure -------------------------------------------------------------------
@@ -75,9 +130,61 @@ class AbstractRobotModel(eqx.Module):
 
     # --- the problem -------------------------------------------------------------------
 
-    @abc.abstractmethod
+    # --- segments and events: declared by the model, merged and sorted by the core ------
+
+    clip_breakpoints: ClassVar[bool] = False
+    """Clip the interior breakpoints to $[0, \\ell]$ (a model whose transitions and
+    point loads can pass its tip, as the tubes' do when the tip retracts)."""
+
+    def transitions(self, q: Actuation) -> Float[Array, " transitions"]:
+        """Arc lengths of the model's own interior transitions (section ends, tube
+        transitions and ends, tendon ends): a fixed number, in a fixed order, which
+        `jump` reads back from its [`Event`][]. Default: none."""
+        del q
+        return jnp.zeros(0)
+
+    def arc_length(self, q: Actuation) -> Float[Array, ""]:
+        """$\\ell$, the distal end (may depend on $q$). Needed by the default
+        `breakpoints`."""
+        raise NotImplementedError(
+            f"{type(self).__name__} declares neither arc_length nor breakpoints"
+        )
+
+    def num_point_loads(self, load: Load) -> int:
+        """How many of the load's point loads enter the model (static). Default: all."""
+        return load.num_point_loads
+
+    def interior_candidates(self, q: Actuation, load: Load) -> Float[Array, " interior"]:
+        """[transitions, point-load arc lengths], unsorted (clipped to $[0, \\ell]$ if
+        `clip_breakpoints`)."""
+        parts = [jnp.asarray(self.transitions(q))]
+        if self.num_point_loads(load):
+            parts.append(load.point_arc_lengths)
+        interior = jnp.concatenate(parts)
+        if self.clip_breakpoints:
+            interior = jnp.clip(interior, 0.0, self.arc_length(q))
+        return interior
+
     def breakpoints(self, q: Actuation, load: Load) -> Float[Array, " segments+1"]:
-        """Sorted arc lengths $s_0 \\le s_1 \\le \\dots \\le s_K$ (may depend on $q$)."""
+        """Sorted arc lengths $s_0 \\le s_1 \\le \\dots \\le s_K$ (may depend on $q$).
+        Default: $0$, the sorted interior candidates, `arc_length(q)`."""
+        ell = jnp.asarray(self.arc_length(q))
+        interior = jnp.sort(self.interior_candidates(q, load)).astype(ell.dtype)
+        return jnp.concatenate([jnp.zeros((1,), ell.dtype), interior, ell[None]])
+
+    def events(self, q: Actuation, load: Load) -> Events:
+        """Which candidate each interior breakpoint is (the sort of `breakpoints`).
+
+        A model that lists its breakpoints itself (overrides `breakpoints` and declares
+        no `transitions`) gets events that name nothing: `event.index` only, no
+        transition or point load."""
+        interior = self.interior_candidates(q, load)
+        points = self.num_point_loads(load)
+        count = self.num_segments(load) - 1
+        if interior.shape[0] != count:
+            return Events(jnp.full((count,), -1), jnp.zeros(0, int), 0, 0)
+        order = jnp.argsort(interior)
+        return Events(order, jnp.argsort(order), interior.shape[0] - points, points)
 
     @abc.abstractmethod
     def initial_state(self, unknowns: Unknowns, q: Actuation, load: Load) -> State:
@@ -110,11 +217,12 @@ class AbstractRobotModel(eqx.Module):
         stage then runs as a few fused kernels over the batch."""
         raise NotImplementedError
 
-    def jump(self, k: int, s, y: State, q: Actuation, load: Load) -> State:
-        """The state just after interior breakpoint `k` (1 ≤ k < K) from the state just
-        before it: point loads, tube ends and other transition conditions. Default:
+    def jump(self, event: Event, s, y: State, q: Actuation, load: Load) -> State:
+        """The state just after an interior breakpoint (`event.index` = k, 1 ≤ k < K)
+        from the state just before it: point loads, tube ends and other transition
+        conditions; `event` says which transition or point load sits there. Default:
         continuous."""
-        del k, s, q, load
+        del event, s, q, load
         return y
 
     @abc.abstractmethod

@@ -146,10 +146,10 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         return 2 * self.num_tubes
 
     def num_segments(self, load: Load) -> int:
-        return 2 * self.num_tubes + self._num_point_loads(load)
+        return 2 * self.num_tubes + self.num_point_loads(load)
 
-    def _num_point_loads(self, load: Load) -> int:
-        return 0
+    def num_point_loads(self, load: Load) -> int:
+        return 0  # the free-space model takes no point loads
 
     @property
     def tubes(self) -> tuple[Tube, ...]:
@@ -359,17 +359,11 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         """$\\ell = \\beta_1 + L_1$, the tip."""
         return q[self.num_tubes] + self.lengths[0]
 
-    def _interior_candidates(self, q, load):
-        ell = self.arc_length(q)
-        cands = [self.tube_transitions(q), self.tube_ends(q)[1:]]
-        if self._num_point_loads(load):
-            cands.append(load.point_arc_lengths)
-        return jnp.clip(jnp.concatenate(cands), 0.0, ell)
+    clip_breakpoints: ClassVar[bool] = True  # retracting tubes pass the tip
 
-    def breakpoints(self, q, load):
-        ell = self.arc_length(q)
-        interior = jnp.sort(self._interior_candidates(q, load))
-        return jnp.concatenate([jnp.zeros((1,), ell.dtype), interior, ell[None]])
+    def transitions(self, q):
+        """Every tube's straight-to-curved transition, then the ends of tubes 2…n."""
+        return jnp.concatenate([self.tube_transitions(q), self.tube_ends(q)[1:]])
 
     def _section(self, q, s, s_mid) -> _Section:
         """Which tubes are present and curved on the segment with midpoint `s_mid`,
@@ -790,7 +784,7 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
                 f"formulation = {self.formulation!r}: must be 'moment' or 'curvature'"
             )
 
-    def _num_point_loads(self, load):
+    def num_point_loads(self, load):
         return load.num_point_loads
 
     @property
@@ -985,8 +979,8 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         EI_sum = _tsum(EI)
         return -jnp.stack([acc_x - n_b[1] + l_b[0], acc_y + n_b[0] + l_b[1]]) / EI_sum
 
-    def jump(self, k, s, y, q, load):
-        n = self.num_tubes
+    def jump(self, event, s, y, q, load):
+        n, k = self.num_tubes, event.index
         c, sn = self._cos_sin(y)
         mxy = y[15:17]
         if self.formulation == "curvature":
@@ -998,13 +992,8 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         R = y[3:12].reshape(3, 3)
         nf = y[12:15]
         tau = y[17 : 17 + n]
-        P = load.num_point_loads
-        if P:
-            num_bounds = 2 * n - 1
-            which = jnp.argsort(self._interior_candidates(q, load))[k - 1]
-            is_load = (which - num_bounds) == jnp.arange(P)
-            force = jnp.sum(jnp.where(is_load[:, None], load.point_forces, 0.0), axis=0)
-            moment = jnp.sum(jnp.where(is_load[:, None], load.point_moments, 0.0), axis=0)
+        if load.num_point_loads:
+            force, moment = event.point_wrench(load)
             # Equilibrium of an element around s: n(s+) = n(s-) - F, m(s+) = m(s-) - L.
             nf = nf - force
             mb = transpose_times(R, moment)

@@ -127,8 +127,9 @@ class PlanarTendonRobot(AbstractRobotModel):
         du = (nx * sn - ny * c - load.distributed_moment[2]) / self.bending_stiffness
         return jnp.stack([c, sn, u, du])
 
-    def jump(self, k, s, y, q, load):
+    def jump(self, event, s, y, q, load):
         del s, load
+        k = event.index
         # Breakpoint k (1 <= k < n) is where torque k acts (q[k - 1]).
         return y.at[3].add(-q[k - 1] / self.bending_stiffness)
 

@@ -144,14 +144,14 @@ class Rod(AbstractRobotModel):
     def _section_ends(self):
         return jnp.cumsum(self.section_lengths)
 
-    def _interior_candidates(self, load: Load):
-        ends = self._section_ends()
-        return jnp.concatenate([ends[:-1], load.point_arc_lengths])
+    def transitions(self, q):
+        """The section boundaries."""
+        del q
+        return self._section_ends()[:-1]
 
-    def breakpoints(self, q, load):
-        interior = jnp.sort(self._interior_candidates(load))
-        zero = jnp.zeros((1,), self.length.dtype)
-        return jnp.concatenate([zero, interior, self.length[None]])
+    def arc_length(self, q):
+        del q
+        return self.length
 
     def initial_state(self, unknowns, q, load):
         return jnp.concatenate(
@@ -246,14 +246,8 @@ class Rod(AbstractRobotModel):
         fr = data.force_rate
         return [*dp, *times_hat_rows(R, ux, uy, uz), fr[0], fr[1], fr[2], *dm]
 
-    def jump(self, k, s, y, q, load):
-        # Identify which interior candidate this breakpoint is, so a point load that
-        # coincides with a section boundary is applied exactly once.
-        num_bounds = self.section_lengths.shape[0] - 1
-        which = jnp.argsort(self._interior_candidates(load))[k - 1]
-        is_load = which - num_bounds == jnp.arange(load.num_point_loads)
-        force = jnp.sum(jnp.where(is_load[:, None], load.point_forces, 0.0), axis=0)
-        moment = jnp.sum(jnp.where(is_load[:, None], load.point_moments, 0.0), axis=0)
+    def jump(self, event, s, y, q, load):
+        force, moment = event.point_wrench(load)
         # Equilibrium of an element around s: n(s+) = n(s-) - F, m(s+) = m(s-) - L.
         return y.at[12:15].add(-force).at[15:18].add(-moment)
 

@@ -43,6 +43,7 @@ from .tendon_routes import (
     _angle_samples,
     _concrete,
     route_samples,
+    tendon_tangent,
 )
 
 TENDON_MODELS = ("coupled", "point_moment")
@@ -268,16 +269,15 @@ class TendonRobot(AbstractRobotModel):
 
     # --- the problem ---------------------------------------------------------------------
 
-    def _interior_candidates(self, load):
-        rod = self.backbone
-        section_ends = jnp.cumsum(rod.section_lengths)[:-1]
+    def transitions(self, q):
+        """The backbone's section boundaries, then the ends of the tendons that end
+        before the tip (in `early` order)."""
         early_ends = self.ends[jnp.asarray(self.early, dtype=int)]
-        return jnp.concatenate([section_ends, load.point_arc_lengths, early_ends])
+        return jnp.concatenate([self.backbone.transitions(q), early_ends])
 
-    def breakpoints(self, q, load):
-        interior = jnp.sort(self._interior_candidates(load))
-        zero = jnp.zeros((1,), self.backbone.length.dtype)
-        return jnp.concatenate([zero, interior, self.backbone.length[None]])
+    def arc_length(self, q):
+        del q
+        return self.backbone.length
 
     def initial_state(self, unknowns, q, load):
         return self.backbone.initial_state(unknowns, q, load)
@@ -328,7 +328,7 @@ class TendonRobot(AbstractRobotModel):
         # Eq. 4.14 in body coordinates, all tendons at once (rows: x, y, z entries;
         # the routes' z entries are zero): the tangent t_i of the tendon and
         # k_i = τ_i / |ṗ_i|, so that A_i = k_i (I - t_i t_iᵀ) (eq. 4.15).
-        pb = jnp.stack([-(u2 * ry) + dx, u2 * rx + dy, u0 * ry - u1 * rx]) + v[:, None]
+        pb = jnp.stack(tendon_tangent(u, v, rx, ry, dx, dy))
         norm = jnp.sqrt(jnp.sum(pb * pb, axis=0, keepdims=True))
         t = pb / norm
         k = tau[None, :] / norm  # (1, tendons)
@@ -477,13 +477,8 @@ class TendonRobot(AbstractRobotModel):
         tau = data.tensions
         u0, u1, u2 = (x[None] for x in u)  # against the tendon axis
         # Eq. 4.14 in body coordinates: the tendon's tangent t_i and k_i = τ_i / |ṗ_i|.
-        pb0 = dx - u2 * ry
-        pb1 = dy + u2 * rx
-        pb2 = u0 * ry - u1 * rx
-        if cosserat:
-            pb0, pb1, pb2 = pb0 + v[0][None], pb1 + v[1][None], pb2 + v[2][None]
-        else:
-            pb2 = pb2 + 1.0
+        pb0, pb1, pb2 = tendon_tangent(
+            (u0, u1, u2), [x[None] for x in v] if cosserat else None, rx, ry, dx, dy)
         norm = jnp.sqrt(pb0 * pb0 + pb1 * pb1 + pb2 * pb2)
         t0, t1, t2 = pb0 / norm, pb1 / norm, pb2 / norm
         k = tau / norm
@@ -618,7 +613,7 @@ class TendonRobot(AbstractRobotModel):
         v, u = self._strains(R.T, y[12:15], y[15:18], u_star)
         X = route_samples([self.routes[i] for i in which], s)
         rx, ry, dx, dy = X[0], X[1], X[2], X[3]
-        pb = jnp.stack([-(u[2] * ry) + dx, u[2] * rx + dy, u[0] * ry - u[1] * rx]) + v
+        pb = jnp.stack(tendon_tangent(u, v, rx, ry, dx, dy))
         norm = jnp.sqrt(jnp.sum(pb * pb, axis=0, keepdims=True))
         F = (-q[idx][None, :] * _mm(R, pb)) / norm
         Rr = R[:, 0:1] * rx[None, :] + R[:, 1:2] * ry[None, :]
@@ -631,7 +626,7 @@ class TendonRobot(AbstractRobotModel):
         F, L = self._termination_loads([i], y, q)
         return F[:, 0], L[:, 0]
 
-    def jump(self, k, s, y, q, load):
+    def jump(self, event, s, y, q, load):
         """The transition at interior breakpoint `k` (eq. 4.18–4.20).
 
         Point loads and tendon terminations change $n$ and $m$ by eq. 4.20. In the
@@ -647,20 +642,10 @@ class TendonRobot(AbstractRobotModel):
         exactly.
         """
         rod = self.backbone
-        num_bounds = rod.section_lengths.shape[0] - 1
-        num_points = load.num_point_loads
-        which = jnp.argsort(self._interior_candidates(load))[k - 1]
-        force = jnp.zeros(3, y.dtype)
-        moment = jnp.zeros(3, y.dtype)
-        if num_points:
-            is_load = which - num_bounds == jnp.arange(num_points)
-            force = jnp.sum(jnp.where(is_load[:, None], load.point_forces, 0.0), axis=0)
-            moment = jnp.sum(
-                jnp.where(is_load[:, None], load.point_moments, 0.0), axis=0
-            )
+        force, moment = event.point_wrench(load)
         early = list(self.early)
         # here[j]: early tendon j ends at this breakpoint.
-        here = which == num_bounds + num_points + jnp.arange(len(early))
+        here = event.transition[rod.section_lengths.shape[0] - 1 :]
         if early:
             F, L = self._termination_loads(early, y, q)
             F = jnp.sum(jnp.where(here[None, :], F, 0.0), axis=1)
@@ -676,11 +661,14 @@ class TendonRobot(AbstractRobotModel):
         u_star_after = rod.section_curvatures[jnp.sum(s >= section_ends)]
         tau_before, tau_after = q, q
         if early:
-            mask = self._early_mask()
-            ends_here = jnp.zeros(self.num_tendons, bool).at[np.asarray(early)].set(here)
-            reaches = jnp.where(s <= self.ends, q, 0.0)
-            tau_before = jnp.where(mask, reaches, q)
-            tau_after = jnp.where(mask, jnp.where(ends_here, 0.0, reaches), q)
+            # Ended at an earlier breakpoint (also one at this same arc length), and
+            # ending here: the event record, not s, which ties at a shared breakpoint.
+            def on_early(flags):
+                return jnp.zeros(self.num_tendons, bool).at[np.asarray(early)].set(flags)
+
+            ended = on_early(event.passed[rod.section_lengths.shape[0] - 1 :])
+            tau_before = jnp.where(ended, 0.0, q)
+            tau_after = jnp.where(ended | on_early(here), 0.0, q)
         X = route_samples(self.routes, s)
         zero = jnp.zeros_like(X[0])
         routes = (jnp.stack([X[0], X[1], zero], 1), jnp.stack([X[2], X[3], zero], 1))

@@ -306,6 +306,22 @@ class TabulatedRoute(AbstractRoute):
         return float(radius.min()), float(radius.max())
 
 
+def tendon_tangent(u, v, rx, ry, dx, dy):
+    """$\\hat u r_i + \\dot r_i + v$: the derivative of tendon $i$'s path in the body
+    frame (eq. 4.8, $\\dot p_i = R(\\hat u r_i + \\dot r_i + v)$), as its three
+    components.
+
+    `u` and `v` are sequences of three components that broadcast against the route
+    samples `rx, ry, dx, dy` (the planar entries of $r_i$ and $\\dot r_i$, as from
+    [`route_samples`][]); `v = None` stands for $v = e_3$ (no shear or extension)."""
+    x = dx - u[2] * ry
+    y = dy + u[2] * rx
+    z = u[0] * ry - u[1] * rx
+    if v is None:
+        return x, y, z + 1.0
+    return x + v[0], y + v[1], z + v[2]
+
+
 def route_samples(routes, s) -> Float[Array, "6 routes"]:
     """$[x, y, \\dot x, \\dot y, \\ddot x, \\ddot y]$ of every route of `routes` at
     `s` (a scalar, or one arc length per route), shape (6, routes): the planar entries
