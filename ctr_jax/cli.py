@@ -174,6 +174,8 @@ def solution_json(model, sol) -> dict:
         "residual_norm": float(sol.residual_norm),
         "iterations": int(sol.iterations),
     }
+    if not ok:
+        out["reason"] = sol.message
     if ok:
         out["tip_position"] = np.asarray(sol.tip_position).tolist()
         out["tip_rotation"] = np.asarray(sol.tip_rotation).tolist()
@@ -209,7 +211,7 @@ def cmd_solve(args) -> int:
     if not out["converged"]:
         print("ctr-jax: the solve did not converge "
               f"(scaled residual {out['residual_norm']:.3g} after {out['iterations']} "
-              "iterations); no shape is reported", file=sys.stderr)
+              f"iterations): {out['reason']}; no shape is reported", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     if args.plot:
         plot_solution(model, sol, args.plot, load=load)

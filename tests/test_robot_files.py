@@ -1,5 +1,8 @@
 """Robot files: the rod schema, and every malformed file refused with one line."""
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -90,3 +93,14 @@ def test_malformed_files_are_refused_with_one_line_naming_the_key(tmp_path, labe
 def test_missing_file_is_a_robot_file_error(tmp_path):
     with pytest.raises(RobotFileError, match="no such file"):
         load_robot(tmp_path / "nope.toml")
+
+
+def test_models_import_nothing_from_the_robot_files_package():
+    """The models hold equations only: the file format lives in ctr_jax.robot_files."""
+    code = ("import sys\n"
+            "import ctr_jax.models.rod, ctr_jax.models.concentric, ctr_jax.models.tendon\n"
+            "import ctr_jax.models.planar, ctr_jax.dynamics\n"
+            "loaded = [m for m in sys.modules if m.startswith('ctr_jax.robot_files')"
+            " or m == 'ctr_jax.io']\n"
+            "assert not loaded, loaded\n")
+    subprocess.run([sys.executable, "-c", code], check=True)

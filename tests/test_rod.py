@@ -201,8 +201,26 @@ def test_each_batch_element_converges_or_fails_on_its_own():
 
 def test_throw_raises_on_failure():
     newton = cj.Newton(max_steps=1, continuation=False)
-    with pytest.raises(Exception, match="did not converge"):
+    with pytest.raises(Exception, match="did not converge: the Newton iteration budget"):
         cj.solve(ROD, load=cj.Load(tip_force=[80.0, 0, 0]), newton=newton, throw=True)
+
+
+@pytest.mark.parametrize(
+    "force, newton, result",
+    [
+        (80.0, cj.Newton(), cj.Result.successful),
+        (80.0, cj.Newton(max_total_steps=2), cj.Result.max_steps_reached),
+        # 1e5 N on a 2 mm wire: the first Newton step from rest finds no decrease ...
+        (1e5, cj.Newton(continuation=False), cj.Result.stalled),
+        # ... and continuation cannot follow a load 1e7 N away (stages shrink to 1/1024).
+        (1e7, cj.Newton(), cj.Result.continuation_exhausted),
+    ],
+)
+def test_result_says_why_a_solve_ended(force, newton, result):
+    sol = cj.solve(ROD, load=cj.Load(tip_force=[force, 0, 0]), newton=newton)
+    assert bool(sol.result == result), sol.message
+    assert bool(sol.converged) == (result == cj.Result.successful)
+    assert (sol.message == "") == bool(sol.converged)
 
 
 def test_implicit_gradients_match_finite_differences():

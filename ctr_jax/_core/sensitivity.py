@@ -43,7 +43,7 @@ from .._load import Load
 from ..lie import adjoint, inverse_transform, make_transform, spatial_twist_from_pose
 from .integrate import AbstractIntegrator, resolve_integrator
 from .problem import AbstractRobotModel, Segment
-from .shooting import Newton, ShootingStats
+from .shooting import Newton, Result, ShootingStats
 
 # --- the parameter vector θ = [q; tip wrench; point wrenches] -------------------------
 
@@ -173,6 +173,8 @@ def propagate(
     y, V = _linearised_columns(initial, (unknowns, theta), (T_u, T_theta))
     n = y.shape[0]
     num_segments = model.num_segments(load)
+    # Which candidate each breakpoint is: integer data, fixed under the linearisation.
+    events = model.events(*split(theta)) if num_segments > 1 else None
     integrator = resolve_integrator(model, integrator)
     num_nodes = integrator.nodes_per_segment() if dense else None
 
@@ -208,7 +210,7 @@ def propagate(
 
             def jump(yy, th, sk):
                 qq, ld = split(th)
-                return model.jump(jump_index, sk, yy, qq, ld)
+                return model.jump(events.at(jump_index), sk, yy, qq, ld)
 
             y, V = _linearised_columns(jump, (y, theta, s1), (V, T_theta, ds1))
         return y, V, out
@@ -420,8 +422,11 @@ def shoot_propagated(
         )
 
     st = jax.lax.while_loop(lambda st: ~st.done, body, st)
+    stalled = (~st.converged) & (st.it < newton.max_total_steps)
     return st.x, ShootingStats(
-        converged=st.converged, residual_norm=st.nrm, iterations=st.it
+        converged=st.converged, residual_norm=st.nrm, iterations=st.it,
+        result=Result.where(st.converged, Result.successful, Result.where(
+            stalled, Result.stalled, Result.max_steps_reached)),
     )
 
 

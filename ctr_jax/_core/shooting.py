@@ -47,10 +47,31 @@ class Newton(eqx.Module):
         return 1e-10 if jnp.finfo(dtype).bits == 64 else 1e-4
 
 
+class Result(eqx.Enumeration):
+    """How a shooting solve ended (`Solution.result`; compare with `==`, e.g.
+    `sol.result == Result.successful`, which also works on a batch of them)."""
+
+    successful = ""
+    stalled = (
+        "Newton made no progress: no step along its direction lowered the residual "
+        "(give a closer guess, or Newton(continuation=True) to follow the model's "
+        "homotopy)"
+    )
+    max_steps_reached = (
+        "the Newton iteration budget ran out (raise Newton(max_total_steps=...) or give "
+        "a closer guess)"
+    )
+    continuation_exhausted = (
+        "continuation stalled on every homotopy path: its stages shrank below 1/1024 "
+        "(a fold of the solution branch, or no solution near this actuation and load)"
+    )
+
+
 class ShootingStats(eqx.Module):
     converged: Bool[Array, ""]
     residual_norm: Float[Array, ""]
     iterations: Int[Array, ""]
+    result: Result
 
 
 def _scaled_residual(model, integrator, q, load):
@@ -160,6 +181,7 @@ class _State(eqx.Module):
     path: Array  # which of the model's homotopy paths continuation follows
     done: Array
     converged: Array
+    result: Result
 
 
 def shoot(
@@ -207,6 +229,7 @@ def shoot(
         path=jnp.asarray(0),
         done=jnp.asarray(False),
         converged=jnp.asarray(False),
+        result=Result.successful,
     )
     min_step = 1.0 / 1024.0
     num_paths = model.num_homotopy_paths
@@ -267,10 +290,13 @@ def shoot(
         )
         x_next = jnp.where(finished, x, x_next)
         changed = start_cont | advance | retreat
-        gave_up = (failed & (~st.continuing) & (not newton.continuation)) | (
-            retreat & (new_step < min_step)
-        )
-        done = finished | gave_up | out_of_budget
+        stalled = failed & (~st.continuing) & (not newton.continuation)
+        exhausted = retreat & (new_step < min_step)
+        done = finished | stalled | exhausted | out_of_budget
+        result = Result.where(
+            finished, Result.successful, Result.where(
+                exhausted, Result.continuation_exhausted, Result.where(
+                    stalled & ~progressed, Result.stalled, Result.max_steps_reached)))
         return _State(
             x=x_next,
             y_end=y_end,
@@ -285,6 +311,7 @@ def shoot(
             path=path,
             done=done,
             converged=finished,
+            result=result,
         )
 
     st = jax.lax.while_loop(cond, body, state)
@@ -296,8 +323,13 @@ def shoot(
         return _norm(r), y_end
 
     nrm, y_end = jax.lax.cond(st.converged, lambda: (st.nrm, st.y_end), recheck)
+    converged = st.converged & (nrm <= tol)
     stats = ShootingStats(
-        converged=st.converged & (nrm <= tol), residual_norm=nrm, iterations=st.total_iters
+        converged=converged, residual_norm=nrm, iterations=st.total_iters,
+        # A converged stage whose real problem rechecks above the tolerance (rounding
+        # on the last stage) counts as out of steps: more iterations would finish it.
+        result=Result.where(converged, Result.successful,
+                            Result.where(st.converged, Result.max_steps_reached, st.result)),
     )
     return x, stats, y_end
 
@@ -344,4 +376,4 @@ def implicit_unknowns(model, q, load, unknowns, integrator):
     return _implicit(jax.lax.stop_gradient(unknowns), (model, q, load), residual=residual)
 
 
-__all__ = ["Newton", "ShootingStats", "shoot", "implicit_unknowns", "FixedStep"]
+__all__ = ["Newton", "Result", "ShootingStats", "shoot", "implicit_unknowns", "FixedStep"]

@@ -11,7 +11,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .._load import Load
 from .integrate import AbstractIntegrator, ModelDefault, integrate
 from .problem import AbstractRobotModel
-from .shooting import Newton, implicit_unknowns, jvp_with_zero_tangents, shoot
+from .shooting import Newton, Result, implicit_unknowns, jvp_with_zero_tangents, shoot
 
 
 class Solution(eqx.Module):
@@ -32,6 +32,9 @@ class Solution(eqx.Module):
     - `tip_position`, `tip_rotation`: the distal end's pose.
     - `unknowns`: $y_u(0)$ found by shooting.
     - `converged`, `residual_norm` (scaled, dimensionless), `iterations`.
+    - `result`: how the solve ended, a [`Result`][]: `Result.successful`, `stalled`,
+      `max_steps_reached` or `continuation_exhausted` (`sol.result ==
+      Result.stalled`; `sol.message` says it in words).
     """
 
     s: Float[Array, " nodes"]
@@ -44,6 +47,14 @@ class Solution(eqx.Module):
     converged: Bool[Array, ""]
     residual_norm: Float[Array, ""]
     iterations: Int[Array, ""]
+    result: Result
+
+    @property
+    def message(self) -> str:
+        """Why the solve ended, in words (`""` when it converged). For one concrete
+        solution; for a batch of them, compare `result` with the members of
+        [`Result`][]."""
+        return Result[self.result]
 
 
 @eqx.filter_custom_jvp
@@ -210,7 +221,11 @@ def _solve(model, q, load, *, guess, integrator, newton, throw, dense) -> Soluti
     position, rotation = jax.vmap(model.pose)(states)
     ok = stats.converged
     if throw:
-        ok = eqx.error_if(ok, ~ok, "ctr_jax.solve: the shooting problem did not converge")
+        ok = eqx.branched_error_if(
+            ok, ~ok, stats.result._value,
+            [f"ctr_jax.solve: the shooting problem did not converge: {message}"
+             for message in Result._index_to_message],
+        )
     nan_unless_ok = lambda x: jnp.where(ok, x, jnp.nan)  # noqa: E731
     return Solution(
         s=s,
@@ -223,4 +238,5 @@ def _solve(model, q, load, *, guess, integrator, newton, throw, dense) -> Soluti
         converged=ok,
         residual_norm=stats.residual_norm,
         iterations=stats.iterations,
+        result=stats.result,
     )
