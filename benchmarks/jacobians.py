@@ -186,12 +186,12 @@ def main():
     # name -> (method, finite-difference scheme); "seq": perturbed problems one after
     # the other (lax.map) as in a plain loop, otherwise one vmap batch.
     variants = {
-        "bvp_fd": ("bvp_fd", "forward"),
-        "bvp_fd_seq": ("bvp_fd", "forward-sequential"),
-        "ivp_fd": ("ivp_fd", "forward"),
-        "ivp_fd_seq": ("ivp_fd", "forward-sequential"),
-        "propagation": ("propagation", None),
-        "autodiff": ("autodiff", None),
+        "bvp_fd": ctr.BVPFiniteDifference(),
+        "bvp_fd_seq": ctr.BVPFiniteDifference(batched=False),
+        "ivp_fd": ctr.IVPFiniteDifference(),
+        "ivp_fd_seq": ctr.IVPFiniteDifference(batched=False),
+        "propagation": ctr.Propagation(),
+        "autodiff": ctr.ForwardAutodiff(),
     }
     chosen = set(args.variants.split(",")) | {"propagation"}
     methods = tuple(m for m in variants if m in chosen)
@@ -238,15 +238,14 @@ def main():
         print(f"cold solves: {ok.sum()}/{len(ok)} converged, {t_solve:.3f} s in all")
         times, compiles, results, runs = {}, {}, {}, {}
         for name in methods:
-            method, scheme = variants[name]
-            noise = newton.tolerance(Q.dtype) if method == "bvp_fd" else 0.0
-            step = jac._default_step("forward", Q.dtype, noise) if scheme else None
+            # The benchmark's own Newton settings for every method (not the tighter
+            # tolerance `jacobians` gives BVP finite differences): the same solves.
+            method = variants[name].prepared(newton, Q.dtype)[0]
 
-            def run(i, method=method, step=step, scheme=scheme):
+            def run(i, method=method):
                 return jac._derivative_stage(
-                    model, Q[i], loads[i], solved[i], integrator, newton, method, False,
-                    step, scheme,
-                )  # fmt: skip
+                    model, Q[i], loads[i], solved[i], integrator, newton, method, False
+                )
 
             t0 = time.perf_counter()
             jax.block_until_ready(run(0))
@@ -394,7 +393,7 @@ def batched_throughput(model, Q, loads, solved, ok, integrator, newton, points):
         def one(qi, ld, g):
             sv = jac._solve_stage.__wrapped__(model, qi, ld, g, integrator, newton, "default")
             return jac._derivative_stage.__wrapped__(
-                model, qi, ld, sv, integrator, newton, "propagation", False, None, None
+                model, qi, ld, sv, integrator, newton, jac.Propagation(), False
             )
 
         return jax.vmap(one)(Q, load_b, guesses)

@@ -18,8 +18,9 @@ moment about the tip point). Body versions are $\\mathrm{Ad}_{g^{-1}}$ times the
 ones (same wrench coordinates).
 """
 
+import abc
 import dataclasses
-from typing import Literal
+from typing import ClassVar, Literal
 
 import equinox as eqx
 import jax
@@ -116,6 +117,119 @@ def _default_step(scheme, dtype, noise=0.0):
     BVP finite differences (each perturbed BVP is solved only to that tolerance)."""
     eps = max(float(jnp.finfo(dtype).eps), noise)
     return eps**0.5 if scheme == "forward" else eps ** (1.0 / 3.0)
+
+
+class AbstractJacobianMethod(eqx.Module):
+    """How [`jacobians`][] differentiates a solved configuration. The four methods of
+    §5.1 are [`Propagation`][], [`ForwardAutodiff`][], [`IVPFiniteDifference`][] and
+    [`BVPFiniteDifference`][]; their settings are static (a new setting compiles
+    anew)."""
+
+    name: ClassVar[str]
+
+    def prepared(self, newton: Newton, dtype) -> tuple["AbstractJacobianMethod", Newton]:
+        """The method with its defaults filled in for `dtype`, and the Newton settings
+        its solves need. Default: itself, unchanged settings."""
+        del dtype
+        return self, newton
+
+    @abc.abstractmethod
+    def derivatives(self, model, q, load, unknowns, integrator, newton, along):
+        """`(y_tip, V_tip, y_nodes, V_nodes, ok)` at the converged `unknowns`."""
+
+
+class Propagation(AbstractJacobianMethod):
+    """Derivative propagation (eqs. 5.10–5.16): one integration of the state and
+    $V = \\partial y/\\partial x$ after shooting. The default, and the fastest."""
+
+    name: ClassVar[str] = "propagation"
+
+    def derivatives(self, model, q, load, unknowns, integrator, newton, along):
+        return (*_propagation(model, q, load, unknowns, integrator, along), True)
+
+
+class ForwardAutodiff(AbstractJacobianMethod):
+    """Forward-mode autodiff (`jax.jacfwd`) of the discretised solution through the
+    core's implicit derivatives at the root: an independent check of
+    [`Propagation`][]."""
+
+    name: ClassVar[str] = "autodiff"
+
+    def derivatives(self, model, q, load, unknowns, integrator, newton, along):
+        return (*_autodiff(model, q, load, unknowns, integrator, along), True)
+
+
+class _FiniteDifference(AbstractJacobianMethod):
+    step: float | None = eqx.field(static=True, default=None)
+    scheme: Literal["forward", "central"] = eqx.field(static=True, default="forward")
+    batched: bool = eqx.field(static=True, default=True)
+
+    def __check_init__(self):
+        if self.scheme not in ("forward", "central"):
+            raise ValueError(f"scheme must be 'forward' or 'central', got {self.scheme!r}")
+        if self.step is not None and not (0.0 < self.step < 1.0):
+            raise ValueError(f"step = {self.step!r}: a relative step in (0, 1)")
+
+    def _noise(self, newton, dtype) -> float:
+        del newton, dtype
+        return 0.0
+
+    def prepared(self, newton, dtype):
+        step = self.step
+        if step is None:
+            step = _default_step(self.scheme, dtype, self._noise(newton, dtype))
+        return dataclasses.replace(self, step=float(step)), newton
+
+    def _key(self) -> str:
+        """The scheme as the difference helpers read it."""
+        return self.scheme if self.batched else self.scheme + "-sequential"
+
+
+class IVPFiniteDifference(_FiniteDifference):
+    """Finite differences of the initial-value problem (§5.1.3), then eqs. 5.8–5.9.
+
+    **Arguments:** `step`: relative step, $\\Delta x_i$ = `step` $\\cdot
+    \\max(|x_i|, 1)$ (SI units; default $\\sqrt{\\epsilon}$ forward,
+    $\\epsilon^{1/3}$ central); `scheme`: `"forward"` (the dissertation's, $n + 1$
+    evaluations) or `"central"`; `batched`: evaluate the perturbed problems as one
+    `jax.vmap` batch (default) or one after the other (`jax.lax.map`)."""
+
+    name: ClassVar[str] = "ivp_fd"
+
+    def derivatives(self, model, q, load, unknowns, integrator, newton, along):
+        out = _ivp_fd(model, q, load, unknowns, integrator, along, self.step, self._key())
+        return (*out, True)
+
+
+class BVPFiniteDifference(_FiniteDifference):
+    """Finite differences of the boundary-value problem (eq. 5.4), each perturbed
+    problem warm-started from the base solution and solved, like the base, to
+    [`BVP_FD_TOL`][] (or the `newton` tolerance if tighter); the default step is set by
+    that tolerance. Arguments as [`IVPFiniteDifference`][]."""
+
+    name: ClassVar[str] = "bvp_fd"
+
+    def prepared(self, newton, dtype):
+        if jnp.finfo(dtype).bits == 64:
+            # With 1e-10 and a forward step of 1e-5 the quotients were 6e-5 to 9e-5 off
+            # in dp/dbeta: the BVPs are solved a Newton step or two tighter.
+            newton = dataclasses.replace(newton, tol=min(newton.tolerance(dtype),
+                                                         BVP_FD_TOL))
+        return super().prepared(newton, dtype)[0], newton
+
+    def _noise(self, newton, dtype):
+        return newton.tolerance(dtype)
+
+    def derivatives(self, model, q, load, unknowns, integrator, newton, along):
+        return _bvp_fd(model, q, load, unknowns, integrator, newton, along, self.step,
+                       self._key())
+
+
+#: The methods by their names (the command line's `--method`).
+METHOD_CLASSES: dict[str, type[AbstractJacobianMethod]] = {
+    cls.name: cls
+    for cls in (Propagation, ForwardAutodiff, IVPFiniteDifference, BVPFiniteDifference)
+}
 
 
 def _propagation(model, q, load, unknowns, integrator, along):
@@ -318,18 +432,11 @@ def _assemble(model, q, load, integrator, solved, y_tip, V_tip, y_nodes, V_nodes
 
 
 @eqx.filter_jit
-def _derivative_stage(model, q, load, solved, integrator, newton, method, along, step, scheme):
-    u = solved.unknowns
-    if method == "propagation":
-        out = _propagation(model, q, load, u, integrator, along)
-    elif method == "autodiff":
-        out = _autodiff(model, q, load, u, integrator, along)
-    elif method == "ivp_fd":
-        out = _ivp_fd(model, q, load, u, integrator, along, step, scheme)
-    else:
-        *out, ok = _bvp_fd(model, q, load, u, integrator, newton, along, step, scheme)
-        solved = eqx.tree_at(lambda sv: sv.converged, solved, solved.converged & ok)
-    return _assemble(model, q, load, integrator, solved, *out, method)
+def _derivative_stage(model, q, load, solved, integrator, newton, method, along):
+    *out, ok = method.derivatives(model, q, load, solved.unknowns, integrator, newton,
+                                  along)
+    solved = eqx.tree_at(lambda sv: sv.converged, solved, solved.converged & ok)
+    return _assemble(model, q, load, integrator, solved, *out, method.name)
 
 
 DEFAULT_INTEGRATOR = ModelDefault()
@@ -341,7 +448,7 @@ def jacobians(
     q: Float[Array, " actuation"] | None = None,
     load: Load | None = None,
     *,
-    method: Method = "propagation",
+    method: AbstractJacobianMethod | Method = "propagation",
     along: bool = False,
     guess: Float[Array, " unknowns"] | None = None,
     integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
@@ -362,11 +469,11 @@ def jacobians(
     - `model`: any [`ctr_jax.AbstractRobotModel`][].
     - `q`: actuation, shape (model.num_actuators,); default: the model's rest actuation.
     - `load`: external [`ctr_jax.Load`][]; default: none.
-    - `method`: `"propagation"` (derivative propagation, eqs. 5.10–5.16), `"autodiff"`
-      (forward-mode autodiff of the discretised solution through the core's implicit
-      derivatives at the root), `"ivp_fd"` (IVP finite differences, §5.1.3, then
-      eqs. 5.8–5.9) or `"bvp_fd"` (BVP finite differences, eq. 5.4, each perturbed
-      problem warm-started from the base solution).
+    - `method`: a method object, [`Propagation`][] (default; derivative propagation,
+      eqs. 5.10–5.16), [`ForwardAutodiff`][], [`IVPFiniteDifference`][] or
+      [`BVPFiniteDifference`][] (with their step and scheme), or one's name:
+      `"propagation"`, `"autodiff"`, `"ivp_fd"`, `"bvp_fd"` (then `fd_step`,
+      `fd_scheme` and `fd_batched` set a finite-difference method's arguments).
     - `along`: also return the matrices at every node along the robot (fixed-$s$
       derivatives: eqs. 5.8–5.9 as functions of $s$).
     - `guess`: warm start for $y_u(0)$ (e.g. the `unknowns` of a nearby result).
@@ -375,24 +482,16 @@ def jacobians(
       `point_spatial_compliance` also reports the tip's compliance to a wrench applied
       there (the model must support point loads, as [`ctr_jax.Rod`][] does). Changing
       their number recompiles.
-    - `fd_step`: relative finite-difference step, $\\Delta x_i = $ `fd_step`
-      $\\cdot \\max(|x_i|, 1)$ (SI units); default $\\sqrt{\\epsilon}$ for forward and
-      $\\epsilon^{1/3}$ for central differences, with $\\epsilon$ the machine epsilon
-      (IVP) or the tolerance the BVPs are solved to (BVP: [`BVP_FD_TOL`][], or the
-      `newton` tolerance if tighter; the base solution is polished to it too).
-    - `fd_scheme`: `"forward"` (the dissertation's, $n + 1$ evaluations) or `"central"`.
-    - `fd_batched`: evaluate the perturbed problems as one `jax.vmap` batch (default) or
-      one after the other (`jax.lax.map`, as a plain loop would).
+    - `fd_step`, `fd_scheme`, `fd_batched`: with a method named by a string, the
+      `step`, `scheme` and `batched` of [`IVPFiniteDifference`][] or
+      [`BVPFiniteDifference`][] (ignored by the other two).
     - `shooting`: `"default"` (the core's damped Newton with continuation) or
       `"propagation"` (Newton with $B_u$ from derivative propagation, no continuation;
       see `ctr_jax._core.sensitivity.shoot_propagated`).
 
     **Returns:** a [`Jacobians`][].
     """
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if fd_scheme not in ("forward", "central"):
-        raise ValueError(f"fd_scheme must be 'forward' or 'central', got {fd_scheme!r}")
+    method = _method(method, fd_step, fd_scheme, fd_batched)
     if shooting not in ("default", "propagation"):
         raise ValueError(f"shooting must be 'default' or 'propagation', got {shooting!r}")
     if q is None:
@@ -405,24 +504,26 @@ def jacobians(
     if guess is None:
         guess = model.initial_guess(q, load)
     solved = _solve_stage(model, q, load, guess, integrator, newton, shooting)
-    noise = 0.0
-    if method == "bvp_fd":
-        # The base and perturbed BVPs are solved to BVP_FD_TOL in float64 (a Newton step
-        # or two beyond the solve's own tolerance): with 1e-10 and a forward step of
-        # 1e-5 the quotients were 6e-5 to 9e-5 off in dp/dbeta.
-        if jnp.finfo(q.dtype).bits == 64:
-            newton = dataclasses.replace(
-                newton, tol=min(newton.tolerance(q.dtype), BVP_FD_TOL))
-        noise = newton.tolerance(q.dtype)
-    step = fd_step if fd_step is not None else _default_step(fd_scheme, q.dtype, noise)
-    if method in ("propagation", "autodiff"):
-        step, fd_scheme = None, None  # not used: keep them out of the compilation key
-    else:
-        step = float(step)
-        fd_scheme = fd_scheme if fd_batched else fd_scheme + "-sequential"
-    return _derivative_stage(
-        model, q, load, solved, integrator, newton, method, along, step, fd_scheme
-    )
+    method, newton = method.prepared(newton, q.dtype)
+    return _derivative_stage(model, q, load, solved, integrator, newton, method, along)
+
+
+def _method(method, fd_step, fd_scheme, fd_batched) -> AbstractJacobianMethod:
+    """A method object from `jacobians`' `method` argument."""
+    if isinstance(method, AbstractJacobianMethod):
+        if (fd_step, fd_scheme, fd_batched) != (None, "forward", True):
+            raise ValueError(
+                "fd_step, fd_scheme and fd_batched go with a method named by a string; "
+                f"give them to {type(method).__name__}(step=, scheme=, batched=) instead"
+            )
+        return method
+    if method not in METHOD_CLASSES:
+        raise ValueError(f"method must be one of {METHODS} or a method object such as "
+                         f"Propagation(), got {method!r}")
+    cls = METHOD_CLASSES[method]
+    if issubclass(cls, _FiniteDifference):
+        return cls(step=fd_step, scheme=fd_scheme, batched=fd_batched)
+    return cls()
 
 
 def with_probe_loads(load: Load, arc_lengths) -> Load:
@@ -528,6 +629,11 @@ def jacobian_json(result: Jacobians, *, along: bool | None = None) -> dict:
 
 __all__ = [
     "METHODS",
+    "AbstractJacobianMethod",
+    "BVPFiniteDifference",
+    "ForwardAutodiff",
+    "IVPFiniteDifference",
+    "Propagation",
     "Jacobians",
     "jacobian_json",
     "jacobians",

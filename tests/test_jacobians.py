@@ -424,6 +424,27 @@ def test_jacobian_json(actuated):
 def test_invalid_method():
     with pytest.raises(ValueError, match="method"):
         jacobians(ROD, method="magic")
+    with pytest.raises(ValueError, match="go with a method named by a string"):
+        jacobians(ROD, method=ctr.IVPFiniteDifference(), fd_scheme="central")
+    with pytest.raises(ValueError, match="scheme must be"):
+        ctr.BVPFiniteDifference(scheme="upwind")
+    with pytest.raises(ValueError, match="relative step"):
+        ctr.IVPFiniteDifference(step=0.0)
+
+
+def test_method_objects_are_the_named_methods():
+    load = ctr.Load(tip_force=(0.3, 0.0, -0.1))
+    for obj, name, options in [
+        (ctr.Propagation(), "propagation", {}),
+        (ctr.ForwardAutodiff(), "autodiff", {}),
+        (ctr.IVPFiniteDifference(step=1e-6, scheme="central"), "ivp_fd",
+         dict(fd_step=1e-6, fd_scheme="central")),
+        (ctr.BVPFiniteDifference(batched=False), "bvp_fd", dict(fd_batched=False)),
+    ]:
+        a = jacobians(ROD, load=load, method=obj)
+        b = jacobians(ROD, load=load, method=name, **options)
+        assert a.method == b.method == name
+        np.testing.assert_array_equal(a.spatial_compliance, b.spatial_compliance)
 
 
 # --- the dissertation's robots (slow to compile: opt in) ------------------------------
