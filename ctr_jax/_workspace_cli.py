@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from ._workspace_sequences import SCHEMES, grid_points_per_axis
+from .workspace._sequences import SCHEMES, grid_points_per_axis
 
 
 def add_workspace_parser(subparsers) -> None:

@@ -27,8 +27,8 @@ import pytest
 import ctr_jax
 from ctr_jax import AbstractRobotModel, workspace
 from ctr_jax._core import batch
-from ctr_jax._workspace_sequences import halton, sobol
 from ctr_jax.robot_files import load_robot
+from ctr_jax.workspace import halton, sobol
 
 CHUNK = 8
 INTEGRATOR = ctr_jax.FixedStep(steps_per_segment=8)
@@ -59,8 +59,11 @@ class MomentRod(AbstractRobotModel):
     def num_segments(self, load):
         return self.rod.num_segments(load)
 
-    def breakpoints(self, q, load):
-        return self.rod.breakpoints(q, load)
+    def transitions(self, q):
+        return self.rod.transitions(q)
+
+    def arc_length(self, q):
+        return self.rod.arc_length(q)
 
     def initial_state(self, unknowns, q, load):
         return self.rod.initial_state(unknowns, q, load)
@@ -68,8 +71,8 @@ class MomentRod(AbstractRobotModel):
     def vector_field(self, s, y, q, load, segment):
         return self.rod.vector_field(s, y, q, load, segment)
 
-    def jump(self, k, s, y, q, load):
-        return self.rod.jump(k, s, y, q, load)
+    def jump(self, event, s, y, q, load):
+        return self.rod.jump(event, s, y, q, load)
 
     def residual(self, y_end, q, load):
         actuated = jnp.concatenate([jnp.zeros(3, q.dtype), q, jnp.zeros(1, q.dtype)])
@@ -266,13 +269,15 @@ def test_killed_and_resumed_run_equals_uninterrupted(tmp_path, monkeypatch):
     (out / "chunks" / ".chunk-000002.npz.tmp-99999").write_bytes(b"half a file")
 
     solved = []
-    dispatch = workspace._Run.dispatch
+    from ctr_jax.workspace._sample import _Run
+
+    dispatch = _Run.dispatch
 
     def recording_dispatch(self, k):
         solved.append(k)
         return dispatch(self, k)
 
-    monkeypatch.setattr(workspace._Run, "dispatch", recording_dispatch)
+    monkeypatch.setattr(_Run, "dispatch", recording_dispatch)
     resumed = run(model, n, out=out, seed=11, resume=True)
     assert solved == [2, 3, 4], "finished chunks are not solved again"
     assert_same(resumed, reference, "resumed run")
@@ -505,11 +510,14 @@ def test_unwritable_output_folder(tmp_path):
 
 
 # --- command line -------------------------------------------------------------------------
+# The command's handlers, called in-process (the CLI's own module; the library does not
+# re-export them).
+from ctr_jax._workspace_cli import add_workspace_parser, cmd_workspace  # noqa: E402
 
 
 def parse(argv):
     parser = argparse.ArgumentParser(prog="ctr-jax")
-    workspace.add_workspace_parser(parser.add_subparsers(dest="command"))
+    add_workspace_parser(parser.add_subparsers(dest="command"))
     return parser.parse_args(argv)
 
 
@@ -518,7 +526,7 @@ def test_command_line(tmp_path, capsys):
     out = tmp_path / "cli"
     args = parse(["workspace", str(robot), "--samples", str(CHUNK), "--out", str(out),
                   "--chunk-size", str(CHUNK), "--tip-force", "0", "0", "0", "--quiet"])
-    assert workspace.cmd_workspace(args) == 0
+    assert cmd_workspace(args) == 0
     printed = capsys.readouterr()
     assert "converged: 8" in printed.out and "samples/s" in printed.out
     assert printed.err == "", "--quiet draws no progress bar"
@@ -526,7 +534,7 @@ def test_command_line(tmp_path, capsys):
     assert manifest["robot_file"] == str(robot)
     args = parse(["workspace", str(robot), "--samples", str(CHUNK), "--out", str(out),
                   "--chunk-size", str(CHUNK), "--resume", "--quiet"])
-    assert workspace.cmd_workspace(args) == 0, "resuming a finished run"
+    assert cmd_workspace(args) == 0, "resuming a finished run"
 
 
 @pytest.mark.parametrize(
@@ -545,7 +553,7 @@ def test_command_line_bad_arguments(tmp_path, extra, message):
     args = parse(["workspace", str(rod_toml(tmp_path)), "--out", str(tmp_path / "o"),
                   *extra])
     with pytest.raises(CliError, match=message):
-        workspace.cmd_workspace(args)
+        cmd_workspace(args)
 
 
 def test_command_line_unwritable_folder(tmp_path):
@@ -556,7 +564,7 @@ def test_command_line_unwritable_folder(tmp_path):
     args = parse(["workspace", str(rod_toml(tmp_path)), "--samples", "8", "--out",
                   str(blocker / "out"), "--quiet"])
     with pytest.raises(CliError, match="cannot create the output folder"):
-        workspace.cmd_workspace(args)
+        cmd_workspace(args)
 
 
 def test_grid_counts():
