@@ -42,7 +42,7 @@ from ._core.sensitivity import (
     spatial_twists,
     unpack_parameters,
 )
-from ._core.shooting import Newton, implicit_unknowns, shoot
+from ._core.shooting import Newton, Result, implicit_unknowns, shoot
 from ._load import Load
 from .lie import hat
 
@@ -72,7 +72,9 @@ class Jacobians(eqx.Module):
     - `point_spatial_compliance`, `point_body_compliance`: the tip twist per point
       wrench $[F_j; L_j]$ (base frame, moment about the point $p(s_j)$), shape (P, 6, 6).
     - `tip_position`, `tip_rotation`, `unknowns`, `converged`, `residual_norm`,
-      `iterations`: the solve.
+      `iterations`, `result` (a [`ctr_jax.Result`][]): the solve. With
+      [`BVPFiniteDifference`][], `converged` is also false where a perturbed BVP did
+      not converge; `result` is the base solve's.
     - `s`, `position`, `rotation`: nodes along the robot (as in [`ctr_jax.Solution`][]);
       `None` unless asked for with `along=True`.
     - `spatial_jacobian_along`, `spatial_compliance_along`, `body_jacobian_along`,
@@ -97,6 +99,7 @@ class Jacobians(eqx.Module):
     converged: Bool[Array, ""]
     residual_norm: Float[Array, ""]
     iterations: Int[Array, ""]
+    result: Result
     s: Float[Array, " nodes"] | None = None
     position: Float[Array, "nodes 3"] | None = None
     rotation: Float[Array, "nodes 3 3"] | None = None
@@ -351,6 +354,7 @@ class _Solved(eqx.Module):
     converged: Array
     residual_norm: Array
     iterations: Array
+    result: Result
 
 
 @eqx.filter_jit
@@ -364,7 +368,7 @@ def _solve_stage(model, q, load, guess, integrator, newton, shooting):
         u, stats = shoot_propagated(*args, integrator, newton)
     else:
         u, stats, _ = shoot(*args, integrator, newton)
-    return _Solved(u, stats.converged, stats.residual_norm, stats.iterations)
+    return _Solved(u, stats.converged, stats.residual_norm, stats.iterations, stats.result)
 
 
 def _assemble(model, q, load, integrator, solved, y_tip, V_tip, y_nodes, V_nodes, method):
@@ -426,6 +430,7 @@ def _assemble(model, q, load, integrator, solved, y_tip, V_tip, y_nodes, V_nodes
         converged=solved.converged,
         residual_norm=solved.residual_norm,
         iterations=solved.iterations,
+        result=solved.result,
         s=s_nodes,
         method=method,
     )
@@ -578,7 +583,8 @@ def _plain(x):
 def jacobian_json(result: Jacobians, *, along: bool | None = None) -> dict:
     """A JSON-ready dict of a [`Jacobians`][] result (for `ctr-jax jacobian --json`).
 
-    Keys: `method`, `converged`, `residual_norm`, `iterations`, `tip_position` (3),
+    Keys: `method`, `converged`, `residual_norm`, `iterations`, `reason` (why the solve
+    failed; "" when converged), `tip_position` (3),
     `tip_rotation` (3×3, row-major nested lists), `spatial_jacobian` (6×n_q),
     `spatial_compliance` (6×6), `body_jacobian`, `body_compliance`,
     `tip_frame_compliance`, `point_arc_lengths` and `point_spatial_compliance`,
@@ -599,6 +605,8 @@ def jacobian_json(result: Jacobians, *, along: bool | None = None) -> dict:
         "converged": bool(result.converged),
         "residual_norm": _plain(result.residual_norm),
         "iterations": int(result.iterations),
+        "reason": "" if bool(result.converged) else (
+            Result[result.result] or "a perturbed boundary-value problem did not converge"),
         "tip_position": _plain(result.tip_position),
         "tip_rotation": _plain(result.tip_rotation),
         "spatial_jacobian": _plain(result.spatial_jacobian),

@@ -257,8 +257,8 @@ def cmd_jacobian(args) -> int:
             print(f"{frame} compliance C^{key[0]}:")
             print(np.asarray(out[f"{key}_compliance"], dtype=float))
     if not out["converged"]:
-        print("ctr-jax: the solve did not converge; no matrices are reported",
-              file=sys.stderr)
+        print(f"ctr-jax: the solve did not converge: {out['reason']}; no matrices are "
+              "reported", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     return EXIT_OK
 

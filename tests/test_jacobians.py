@@ -432,6 +432,15 @@ def test_invalid_method():
         ctr.IVPFiniteDifference(step=0.0)
 
 
+def test_failed_solve_reports_why():
+    res = jacobians(ROD, load=ctr.Load(tip_force=(80.0, 0.0, 0.0)),
+                    newton=ctr.Newton(max_total_steps=1))
+    assert not bool(res.converged) and bool(res.result == ctr.Result.max_steps_reached)
+    assert jacobian_json(res)["reason"].startswith("the Newton iteration budget ran out")
+    assert np.all(np.isnan(res.spatial_compliance))
+    assert jacobian_json(jacobians(ROD))["reason"] == ""
+
+
 def test_method_objects_are_the_named_methods():
     load = ctr.Load(tip_force=(0.3, 0.0, -0.1))
     for obj, name, options in [
