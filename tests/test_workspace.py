@@ -19,6 +19,7 @@ import textwrap
 import warnings
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -178,9 +179,10 @@ def test_tip_moment_gives_circular_arcs():
     """A tip moment perpendicular to the rod bends it into a circular arc of curvature
     $|M|/EI$: the tip lies at chord $2\\sin(\\kappa\\ell/2)/\\kappa$ from the base."""
     model = moment_rod()
-    before = batch._TRACES[0]
+    traces = lambda: eqx.debug.get_num_traces(batch._newton_pass.__wrapped__)  # noqa: E731
+    before = traces()
     result = run(model, 3 * CHUNK + 3, scheme="sobol")  # 4 chunks, the last one padded
-    assert batch._TRACES[0] - before <= 2, "one compiled pass per bucket size"
+    assert traces() - before <= 2, "one compiled pass per bucket size"
     assert result.num_samples == 3 * CHUNK + 3
     assert result.converged.all(), "every moment-actuated sample converges"
     np.testing.assert_array_equal(result.index, np.arange(result.num_samples))

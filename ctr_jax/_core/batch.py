@@ -199,14 +199,11 @@ def _trial_update(st, x_t, r_t, y_t, tol, max_backtracks):
     return jax.tree.map(lambda a, b: jnp.where(finished, a, b), st, new)
 
 
-_TRACES = [0]  # times a Newton pass was traced (tests check the compiled shapes)
-
-
 @eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=None)  # counted: tests check the compiled shapes
 def _newton_pass(model, integrator, q, load, its, *, iterations, tol, max_backtracks, mesh):
     """One pass over every sample of a bucket (sharded over `mesh` along the batch
     axis)."""
-    _TRACES[0] += 1
     params, static = eqx.partition((model, integrator), eqx.is_array)
 
     def local(params, q, load, its):
