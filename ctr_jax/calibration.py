@@ -649,6 +649,32 @@ def fit_least_squares(
     )
 
 
+class NelderMeadResult(eqx.Module):
+    """What [`fit_nelder_mead`][] found.
+
+    **Fields:** `model` (with the fitted values), `values` (name → fitted value),
+    `loss` (the lowest loss seen), `evaluations` (loss evaluations), `solves` (BVP
+    solves), `wall_time` (s), `reached_target` (whether it stopped at `target`),
+    `history` (the loss of every evaluation; infinite where a solve failed).
+
+    `result["loss"]` reads a field too (this result was a dict before).
+    """
+
+    model: AbstractRobotModel
+    values: dict
+    loss: float
+    evaluations: int
+    solves: int
+    wall_time: float
+    reached_target: bool
+    history: np.ndarray
+
+    def __getitem__(self, name: str):
+        if name not in {f.name for f in dataclasses.fields(self)}:
+            raise KeyError(name)
+        return getattr(self, name)
+
+
 def fit_nelder_mead(
     model: AbstractRobotModel,
     data: Experiments,
@@ -659,14 +685,13 @@ def fit_nelder_mead(
     max_evaluations: int = 4000,
     integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
     newton: Newton = DEFAULT_NEWTON,
-) -> dict:
+) -> NelderMeadResult:
     """The derivative-free route of the dissertation (Nelder–Mead, as MATLAB's
     `fminsearch`), from the same start and on the same loss as [`fit`][], for
     comparison. Needs SciPy (`pip install scipy`; it comes with the `test` extra).
 
     Stops at `target` (a loss value, e.g. the one the gradient fit reached) or after
-    `max_evaluations`. **Returns:** a dict with `values`, `loss`, `evaluations`,
-    `solves`, `wall_time`, `reached_target`, `history`.
+    `max_evaluations`. **Returns:** a [`NelderMeadResult`][].
     """
     try:
         from scipy.optimize import minimize
@@ -706,13 +731,13 @@ def fit_nelder_mead(
         best, reached = state["best"], True
     wall = time.perf_counter() - start
     fitted = _apply(model, free, unravel(jnp.asarray(best)), nominals)
-    return {
-        "values": {p.name: _numpy(p.where(fitted)) for p in free},
-        "model": fitted,
-        "loss": min(history),
-        "evaluations": len(history),
-        "solves": len(history) * data.count,
-        "wall_time": wall,
-        "reached_target": reached,
-        "history": np.asarray(history),
-    }
+    return NelderMeadResult(
+        model=fitted,
+        values={p.name: _numpy(p.where(fitted)) for p in free},
+        loss=min(history),
+        evaluations=len(history),
+        solves=len(history) * data.count,
+        wall_time=wall,
+        reached_target=reached,
+        history=np.asarray(history),
+    )

@@ -165,10 +165,10 @@ def main():
     loss_start = float(evaluate(zero, guesses)[0])
     nm = cal.fit_nelder_mead(nominal, data, FREE, target=loss_lm * 1.001,
                              max_evaluations=args.max_nm_evaluations)
-    after_nm = tip_errors(nm["model"], data)
+    after_nm = tip_errors(nm.model, data)
 
     rows_nom, rows_true = parameter_rows(nominal), parameter_rows(true)
-    rows_lm, rows_nm = parameter_rows(lm.model), parameter_rows(nm["model"])
+    rows_lm, rows_nm = parameter_rows(lm.model), parameter_rows(nm.model)
     print(f"\n{'parameter':14s} {'nominal':>10s} {'true':>10s} {'gradient':>10s} "
           f"{'Nelder-Mead':>12s}")
     for k in rows_nom:
@@ -183,25 +183,25 @@ def main():
             print(f"{label:12s} {case:9s} {v['mean']:6.2f} {v['min']:6.2f} {v['max']:6.2f} "
                   f"{v['std']:6.2f}")
     print(f"\nloss (mean summed distance, m): start {loss_start:.4e}, gradient fit "
-          f"{loss_lm:.4e}, Nelder-Mead {nm['loss']:.4e}")
+          f"{loss_lm:.4e}, Nelder-Mead {nm.loss:.4e}")
     print(f"gradient (Levenberg-Marquardt): {len(lm.loss_history) - 1} accepted steps, "
           f"{lm.solves} BVP solves (each Jacobian: one batched forward-mode solve), "
           f"{lm.wall_time:.1f} s")
-    print(f"Nelder-Mead: {nm['evaluations']} loss evaluations, {nm['solves']} BVP solves, "
-          f"{nm['wall_time']:.1f} s, reached the gradient fit's loss: {nm['reached_target']}")
-    if nm["reached_target"]:
-        print(f"ratio: {nm['solves'] / lm.solves:.1f}x the solves, "
-              f"{nm['wall_time'] / lm.wall_time:.1f}x the wall time")
+    print(f"Nelder-Mead: {nm.evaluations} loss evaluations, {nm.solves} BVP solves, "
+          f"{nm.wall_time:.1f} s, reached the gradient fit's loss: {nm.reached_target}")
+    if nm.reached_target:
+        print(f"ratio: {nm.solves / lm.solves:.1f}x the solves, "
+              f"{nm.wall_time / lm.wall_time:.1f}x the wall time")
 
     summary = {"parameters": {"nominal": rows_nom, "true": rows_true, "gradient": rows_lm,
                               "nelder_mead": rows_nm},
                "tip_error_mm": {"nominal": s_before, "gradient": s_after, "nelder_mead": s_nm},
                "gradient": {"steps": len(lm.loss_history) - 1, "solves": lm.solves,
                             "wall_time_s": lm.wall_time},
-               "nelder_mead": {"evaluations": nm["evaluations"], "solves": nm["solves"],
-                               "wall_time_s": nm["wall_time"],
-                               "reached_target": nm["reached_target"]},
-               "loss": {"start": loss_start, "gradient": loss_lm, "nelder_mead": nm["loss"]}}
+               "nelder_mead": {"evaluations": nm.evaluations, "solves": nm.solves,
+                               "wall_time_s": nm.wall_time,
+                               "reached_target": nm.reached_target},
+               "loss": {"start": loss_start, "gradient": loss_lm, "nelder_mead": nm.loss}}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     _plot(out, lm, nm, nominal, data)
     print(f"wrote {out / 'summary.json'} and {out / 'calibration.png'}")
@@ -219,7 +219,7 @@ def _plot(out, lm, nm, nominal, data):
     ax = axes[0]
     ax.semilogy(np.arange(len(lm.loss_history)), lm.loss_history, "o-",
                 label="Levenberg–Marquardt (squared errors)")
-    hist = np.minimum.accumulate(nm["history"])
+    hist = np.minimum.accumulate(nm.history)
     ax.semilogy(np.arange(len(hist)), hist, label="Nelder–Mead (summed distances), per evaluation")
     ax.set_xlabel("iteration / evaluation")
     ax.set_ylabel("loss")

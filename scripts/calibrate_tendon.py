@@ -122,15 +122,15 @@ def main():
     loss_start = float(evaluate([jnp.zeros(()), jnp.zeros(3)], guesses)[0])
     nm = cal.fit_nelder_mead(nominal, data, FREE, target=loss_lm * 1.001,
                              max_evaluations=args.max_nm_evaluations)
-    after_nm = tip_errors(nm["model"])
+    after_nm = tip_errors(nm.model)
 
     def E_of(m):
         return float(m.backbone.bending_torsion_stiffness[0]
                      / nominal.backbone.bending_torsion_stiffness[0] * NOMINAL_E / 1e9)
 
-    rows = [("E (GPa)", E_of(nominal), E_of(true), E_of(lm.model), E_of(nm["model"]))]
+    rows = [("E (GPa)", E_of(nominal), E_of(true), E_of(lm.model), E_of(nm.model))]
     angles = [euler_deg(m.backbone.base_rotation) for m in (nominal, true, lm.model,
-                                                           nm["model"])]
+                                                           nm.model)]
     for i, name in enumerate(["alpha (deg)", "beta (deg)", "gamma (deg)"]):
         rows.append((name, *[a[i] for a in angles]))
     print(f"\n{'parameter':12s} {'nominal':>9s} {'true':>9s} {'gradient':>9s} "
@@ -142,21 +142,21 @@ def main():
         print(f"{label:14s} {np.mean(e):6.2f} {np.std(e):6.2f} {np.min(e):6.2f} "
               f"{np.max(e):6.2f}")
     print(f"\nloss (mean tip distance, m): start {loss_start:.4e}, gradient fit {loss_lm:.4e},"
-          f" Nelder-Mead {nm['loss']:.4e}")
+          f" Nelder-Mead {nm.loss:.4e}")
     print(f"gradient (Levenberg-Marquardt): {len(lm.loss_history) - 1} accepted steps, "
           f"{lm.solves} BVP solves, {lm.wall_time:.1f} s")
-    print(f"Nelder-Mead: {nm['evaluations']} loss evaluations, {nm['solves']} BVP solves, "
-          f"{nm['wall_time']:.1f} s, reached the gradient fit's loss: {nm['reached_target']}")
-    if nm["reached_target"]:
-        print(f"ratio: {nm['solves'] / lm.solves:.1f}x the solves, "
-              f"{nm['wall_time'] / lm.wall_time:.1f}x the wall time")
+    print(f"Nelder-Mead: {nm.evaluations} loss evaluations, {nm.solves} BVP solves, "
+          f"{nm.wall_time:.1f} s, reached the gradient fit's loss: {nm.reached_target}")
+    if nm.reached_target:
+        print(f"ratio: {nm.solves / lm.solves:.1f}x the solves, "
+              f"{nm.wall_time / lm.wall_time:.1f}x the wall time")
     summary = {"parameters": rows,
                "tip_error_mm": {k: [float(np.mean(e)), float(np.max(e))] for k, e in
                                 (("nominal", before), ("gradient", after),
                                  ("nelder_mead", after_nm))},
                "gradient": {"steps": len(lm.loss_history) - 1, "solves": lm.solves,
                             "wall_time_s": lm.wall_time},
-               "nelder_mead": {k: nm[k] for k in ("evaluations", "solves", "wall_time",
+               "nelder_mead": {k: getattr(nm, k) for k in ("evaluations", "solves", "wall_time",
                                                    "reached_target")}}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
 
@@ -167,7 +167,7 @@ def main():
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 5))
     axes[0].semilogy(lm.loss_history, "o-", label="Levenberg–Marquardt (squared)")
-    axes[0].semilogy(np.minimum.accumulate(nm["history"]), label="Nelder–Mead (distances)")
+    axes[0].semilogy(np.minimum.accumulate(nm.history), label="Nelder–Mead (distances)")
     axes[0].set_xlabel("iteration / evaluation")
     axes[0].set_ylabel("loss")
     axes[0].legend()

@@ -152,3 +152,18 @@ def test_shared_scale_moves_several_fields_by_one_factor():
     moved = cal._apply(NOMINAL, free, [jnp.log(1.1)], nominals)
     assert np.allclose(moved.bending_torsion_stiffness, 1.1 * NOMINAL.bending_torsion_stiffness)
     assert np.allclose(moved.shear_extension_stiffness, 1.1 * NOMINAL.shear_extension_stiffness)
+
+
+def test_nelder_mead_reports_a_result_module(data):
+    # The derivative-free comparison route: a few evaluations on the base offset alone
+    # (its start is 1.5 mm off) lower the loss; the result reads like the old dict too.
+    free = [FREE[1]]
+    true_stiffness = eqx.tree_at(lambda m: m.bending_torsion_stiffness, NOMINAL,
+                                 TRUE_STIFFNESS)
+    res = cal.fit_nelder_mead(true_stiffness, data, free, max_evaluations=40)
+    assert isinstance(res, cal.NelderMeadResult)
+    assert res.evaluations == len(res.history) <= 45 and res.solves == 4 * res.evaluations
+    assert res.loss < res.history[0] and res["loss"] == res.loss
+    assert not res.reached_target
+    with pytest.raises(KeyError):
+        res["nothing"]
