@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import ctr_jax
-from ctr_jax import FixedStep, Load, Newton, workspace
+from ctr_jax import FixedStep, Load, Newton, Result, workspace
 from ctr_jax._core import batch
 
 ROBOT = ctr_jax.load_robot("table5_1")
@@ -69,6 +69,13 @@ def test_continuation_phase_solves_what_newton_cannot():
     off = ctr_jax.solve_batch(ROBOT, q, None, newton=Newton(max_steps=1, continuation=False),
                               neighbours=False, **OPTS)
     assert not np.any(off.phase == 2) and off.converged.sum() < sol.converged.sum()
+    # Why each ended: converged samples 0 (Result.successful); without continuation the
+    # others stalled or ran out of steps, never "continuation exhausted".
+    assert np.all((sol.result == 0) == sol.converged)
+    assert np.all((off.result == 0) == off.converged)
+    assert set(off.result[~off.converged]) <= {int(Result.stalled._value),
+                                               int(Result.max_steps_reached._value)}
+    assert all(bool(m) != ok for m, ok in zip(off.messages(), off.converged))
 
 
 def test_batched_loads_equal_separate_solves():
@@ -91,6 +98,8 @@ def test_failures_are_flagged():
     assert not sol.converged.any()
     assert np.isnan(sol.tip_position).all() and np.all(sol.phase == -1)
     assert not np.any(sol.residual_norm <= 1e-10)
+    # A NaN load defeats the direct Newton and every homotopy path from its start.
+    assert np.all(sol.result == int(Result.continuation_exhausted._value))
 
 
 def test_empty_batch_and_bad_input():

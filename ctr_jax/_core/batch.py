@@ -34,7 +34,7 @@ from .integrate import (
     resolve_integrator,
 )
 from .problem import AbstractRobotModel
-from .shooting import Newton, _norm
+from .shooting import Newton, Result, _norm
 from .solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON
 
 _BATCH = "batch"
@@ -57,6 +57,9 @@ class BatchSolution(eqx.Module):
     - `phase` (N,): how the sample was solved: 0 Newton from the guess, 1 Newton from
       the nearest converged neighbour, 2 the full solver with continuation, −1 not
       converged.
+    - `result` (N,): how each sample ended, as the integer values of
+      [`ctr_jax.Result`][] (`successful` 0, `stalled` 1, `max_steps_reached` 2,
+      `continuation_exhausted` 3); `messages()` gives them in words.
     """
 
     tip_position: np.ndarray
@@ -67,10 +70,15 @@ class BatchSolution(eqx.Module):
     iterations: np.ndarray
     last_iterate_tip_position: np.ndarray
     phase: np.ndarray
+    result: np.ndarray
 
     @property
     def num_samples(self) -> int:
         return int(self.converged.shape[0])
+
+    def messages(self) -> list[str]:
+        """Why each sample ended, in words (`""` where it converged)."""
+        return [Result._index_to_message[int(k)] for k in self.result]
 
 
 class _Iterate(eqx.Module):
@@ -523,8 +531,9 @@ def solve_batch(
     iters = np.zeros(n, np.int64)
     converged = np.zeros(n, bool)
     phase = np.full(n, -1, np.int64)
+    reason = np.full(n, _MAX_STEPS, np.int64)
     if n == 0:
-        return _result(model, x, y, nrm, iters, converged, phase)
+        return _result(model, x, y, nrm, iters, converged, phase, reason)
     sizes = _bucket_sizes(ndev * max_bucket, ndev * min(min_bucket, max_bucket), ndev)
     passes = _Passes(model, integrator, newton, mesh, sizes, pass_iterations, tol)
 
@@ -532,6 +541,11 @@ def solve_batch(
         st = passes.run(q[rows], _take(load, rows), start)
         iters[rows] += st.iterations + (1 if label else 0)
         ok = st.converged
+        # A phase ends unconverged at its evaluation budget or where a pass made no
+        # progress (`_Passes.run`).
+        out_of_steps = st.iterations >= 3 * newton.max_steps
+        reason[rows] = np.where(ok, _SUCCESSFUL, np.where(out_of_steps, _MAX_STEPS,
+                                                           _STALLED))
         # Failures keep their last iterate and residual unless a later phase solves them.
         better = ok | ~converged[rows]
         r = rows[better]
@@ -550,14 +564,21 @@ def solve_batch(
         failed = np.flatnonzero(~converged)
         rows, x_c, evaluations = _continuation(passes, model, q, load, failed)
         iters += evaluations
+        reason[np.setdiff1d(failed, rows)] = _EXHAUSTED
         if rows.size:
             # The continuation ends on an equivalent problem (angles may differ by 2π):
             # converge on, and check the residual of, the problem asked for.
             newton_phase(rows, x_c, 2)
-    return _result(model, x, y, nrm, iters, converged, phase)
+    reason[converged] = _SUCCESSFUL
+    return _result(model, x, y, nrm, iters, converged, phase, reason)
 
 
-def _result(model, x, y, nrm, iters, converged, phase):
+_SUCCESSFUL, _STALLED, _MAX_STEPS, _EXHAUSTED = (
+    int(r._value) for r in (Result.successful, Result.stalled, Result.max_steps_reached,
+                            Result.continuation_exhausted))
+
+
+def _result(model, x, y, nrm, iters, converged, phase, reason):
     n = x.shape[0]
     if n:
         p, R = (np.asarray(a) for a in _poses(model, jnp.asarray(np.nan_to_num(y))))
@@ -575,6 +596,7 @@ def _result(model, x, y, nrm, iters, converged, phase):
         iterations=iters,
         last_iterate_tip_position=last,
         phase=phase,
+        result=reason,
     )
 
 
