@@ -20,29 +20,23 @@ def _float64():
     yield
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _free_compiled_programs():
-    """Drop every compiled program when a test module ends.
-
-    On the CPU each compiled XLA program keeps a few memory mappings of its machine
-    code alive for as long as JAX's caches hold it. The whole suite compiles thousands
-    of programs, which grows the process past Linux's default limit of 65,530 mappings
-    (`vm.max_map_count`); the next allocation then fails inside the compiler and the
-    interpreter dies with a segmentation fault (seen at about 80 % of the suite). Each
-    module keeps its own programs while it runs, so this costs only the compiles that
-    two modules would otherwise share.
-    """
-    yield
-    _free()
-
-
-_MAPPINGS_LIMIT = 20_000  # under a third of the kernel's default limit of 65,530
+_MAPPINGS_LIMIT = 30_000  # under half of the kernel's default limit of 65,530
 
 
 @pytest.fixture(autouse=True)
 def _free_compiled_programs_when_many():
-    """Within a module too, once the mappings near a third of the limit (a module of
-    many large programs; read from /proc where there is one)."""
+    """Drop every compiled program once the process holds many memory mappings.
+
+    On the CPU each compiled XLA program keeps a few memory mappings of its machine
+    code alive for as long as JAX's caches hold it. The whole suite compiles thousands
+    of programs, which grew one process past Linux's default limit of 65,530 mappings
+    (`vm.max_map_count`); the next allocation then failed inside the compiler and the
+    interpreter died with a segmentation fault (seen at about 80 % of the suite). One
+    test adds at most about 1,300 mappings, so checking after each test (from /proc,
+    where there is one) keeps well below the limit, and programs that several modules
+    share are compiled again only after a clear (freeing them after every module cost
+    more: each module recompiled the solvers of the robots it shares).
+    """
     yield
     try:
         with open("/proc/self/maps") as maps:
@@ -50,9 +44,5 @@ def _free_compiled_programs_when_many():
     except OSError:
         return
     if count > _MAPPINGS_LIMIT:
-        _free()
-
-
-def _free():
-    jax.clear_caches()
-    gc.collect()
+        jax.clear_caches()
+        gc.collect()

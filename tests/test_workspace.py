@@ -249,10 +249,12 @@ def test_killed_and_resumed_run_equals_uninterrupted(tmp_path, monkeypatch):
         if k == 1:
             raise Killed
 
-    monkeypatch.setattr(workspace, "_on_chunk_written", kill_after_two)
+    import ctr_jax.workspace._sample as sampling
+
+    monkeypatch.setattr(sampling, "_on_chunk_written", kill_after_two)
     with pytest.raises(Killed):
         run(model, n, out=out, seed=11)
-    monkeypatch.setattr(workspace, "_on_chunk_written", lambda k: None)
+    monkeypatch.setattr(sampling, "_on_chunk_written", lambda k: None)
     assert len(list((out / "chunks").glob("chunk-*.npz"))) == 2
     assert not (out / "summary.json").exists()
     # Reading the partial run returns what it has and says so.
