@@ -644,8 +644,10 @@ class TendonRobot(AbstractRobotModel):
         rod = self.backbone
         force, moment = event.point_wrench(load)
         early = list(self.early)
-        # here[j]: early tendon j ends at this breakpoint.
-        here = event.transition[rod.section_lengths.shape[0] - 1 :]
+        # The transitions are the backbone's section boundaries, then the early ends:
+        # here[j] / ended[j]: early tendon j ends at this breakpoint / ended before it.
+        first_end = rod.section_lengths.shape[0] - 1
+        here = event.transition[first_end:]
         if early:
             F, L = self._termination_loads(early, y, q)
             F = jnp.sum(jnp.where(here[None, :], F, 0.0), axis=1)
@@ -666,7 +668,7 @@ class TendonRobot(AbstractRobotModel):
             def on_early(flags):
                 return jnp.zeros(self.num_tendons, bool).at[np.asarray(early)].set(flags)
 
-            ended = on_early(event.passed[rod.section_lengths.shape[0] - 1 :])
+            ended = on_early(event.passed[first_end:])
             tau_before = jnp.where(ended, 0.0, q)
             tau_after = jnp.where(ended | on_early(here), 0.0, q)
         X = route_samples(self.routes, s)
