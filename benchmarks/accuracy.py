@@ -152,6 +152,7 @@ ROBOTS = (
     "table5_1",
     "table5_3",
     "tendon_prototype",
+    "concentric_tendon",
 )
 CONCENTRIC_TIP_FORCE = 0.4  # N
 TENDON_MAX_TENSION = 5.0  # N, when the model declares no bounds

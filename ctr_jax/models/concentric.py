@@ -193,7 +193,7 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
     def split_actuation(self, q):
         """$(\\alpha, \\beta)$ from $q = [\\alpha; \\beta]$."""
         n = self.num_tubes
-        return q[:n], q[n:]
+        return q[:n], q[n : 2 * n]
 
     def actuator_labels(self):
         n = self.num_tubes
@@ -302,9 +302,9 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         base behind the next one's ($\\beta_i \\le \\beta_{i+1}$) and its end beyond it
         ($\\beta_{i+1} + L_{i+1} \\le \\beta_i + L_i$). For control
         (`ctr_jax.control`)."""
-        n = self.num_tubes
-        beta = q[n:]
+        beta = self.split_actuation(q)[1]
         ends = beta + self.lengths
+        n = self.num_tubes
         parts = [beta, -self.lengths - beta]
         if n > 1:
             parts += [beta[:-1] - beta[1:], ends[1:] - ends[:-1]]
@@ -313,7 +313,7 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
     def is_admissible(self, q):
         """The constraints of `check_actuation`, traceable."""
         n = self.num_tubes
-        beta = q[n:]
+        beta = self.split_actuation(q)[1]
         ends = beta + self.lengths
         tol = 1e-12
         ok = jnp.all(beta <= tol) & (ends[0] > 0.0)
@@ -333,7 +333,7 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         two tubes are nearly opposed, the branch followed from one reference can fold
         before the target while the one followed from another reaches it."""
         n = self.num_tubes
-        alpha, beta = q[:n], q[n:]
+        alpha, beta = self.split_actuation(q)
         order = jnp.asarray([0, n - 1, *range(1, n - 1)][:n])
         a_ref = alpha[order[path]]
         rel = alpha - a_ref
@@ -349,11 +349,11 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
 
     def tube_ends(self, q):
         """Arc lengths $\\beta_i + L_i$ of the tube ends (< 0: fully retracted)."""
-        return q[self.num_tubes :] + self.lengths
+        return self.split_actuation(q)[1] + self.lengths
 
     def tube_transitions(self, q):
         """Arc lengths $\\beta_i + L_{s,i}$ where each tube's curved part begins."""
-        return q[self.num_tubes :] + self.straight_length
+        return self.split_actuation(q)[1] + self.straight_length
 
     def arc_length(self, q):
         """$\\ell = \\beta_1 + L_1$, the tip."""

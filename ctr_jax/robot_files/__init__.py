@@ -4,8 +4,9 @@ Files are data: nothing in them is evaluated as code. Every malformed file is re
 with a [`RobotFileError`][] whose one-line message names the key and the value.
 
 This package is the only part of ctr-jax that knows the file format: one module per
-family (`rod`, `concentric`, `tendon`, `planar`) turns a validated table into a model
-with the model's own constructors; the models import nothing from here.
+family (`rod`, `concentric`, `tendon`, `planar`, `concentric_tendon`) turns a validated
+table into a model with the model's own constructors; the models import nothing from
+here.
 """
 
 import importlib
@@ -23,6 +24,7 @@ if TYPE_CHECKING:  # importing the package (for its error class) does not import
 ROBOT_TYPES: dict[str, str] = {
     "rod": "ctr_jax.robot_files.rod:from_toml",
     "concentric_tube": "ctr_jax.robot_files.concentric:from_toml",
+    "concentric_tendon": "ctr_jax.robot_files.concentric_tendon:from_toml",
     "tendon": "ctr_jax.robot_files.tendon:from_toml",
     "planar_tendon": "ctr_jax.robot_files.planar:from_toml",
 }

@@ -139,6 +139,20 @@ def from_toml(data: dict[str, Any], source: str):
     `"free_space"` (eqs. 3.19–3.25), `"transmissional_torsion"` or `"bending_only"`
     (the comparison models of 3.3)."""
     check_top_level(data, ("tubes", "base", "model"), source)
+    model = data.get("model", "loaded")
+    choices = ("loaded", "free_space", "transmissional_torsion", "bending_only")
+    if model not in choices:
+        raise RobotFileError(
+            f"{source}: model = {model!r}: must be one of {', '.join(choices)}"
+        )
+    tubes = tubes_from_toml(data, source)
+    position, rotation = base_pose_from_toml(data, source)
+    return make_robot(tubes, model=model, base_position=position, base_rotation=rotation)
+
+
+def tubes_from_toml(data: dict[str, Any], source: str) -> tuple[Tube, ...]:
+    """The `[[tubes]]` tables of a file (innermost first), each checked and nested in
+    the next."""
     if "tubes" not in data:
         raise RobotFileError(f"{source}: [[tubes]]: missing required array of tables")
     tubes_data = data["tubes"]
@@ -148,12 +162,6 @@ def from_toml(data: dict[str, Any], source: str):
         )
     if not tubes_data:
         raise RobotFileError(f"{source}: tubes = []: a robot needs at least one tube")
-    model = data.get("model", "loaded")
-    choices = ("loaded", "free_space", "transmissional_torsion", "bending_only")
-    if model not in choices:
-        raise RobotFileError(
-            f"{source}: model = {model!r}: must be one of {', '.join(choices)}"
-        )
     tubes = tuple(
         tube_from_toml(t, f"tubes[{i}]", source) for i, t in enumerate(tubes_data)
     )
@@ -165,5 +173,4 @@ def from_toml(data: dict[str, Any], source: str):
                 f"larger than the inner_diameter = {float(outer.inner_diameter)!r} of "
                 f"tubes[{i + 1}] around it (tubes are listed innermost first)"
             )
-    position, rotation = base_pose_from_toml(data, source)
-    return make_robot(tubes, model=model, base_position=position, base_rotation=rotation)
+    return tubes
