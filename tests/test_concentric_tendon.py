@@ -151,14 +151,15 @@ def test_jacobian_by_propagation_matches_finite_differences():
 def test_actuation_rules(builtin):
     m = builtin
     assert m.actuator_labels()[-2:] == [("tension_1", "N"), ("tension_2", "N")]
-    with pytest.raises(ValueError, match=r"tension\[1\] = -1.0 N: tendons can only pull"):
+    with pytest.raises(ValueError,
+                       match=r"tension_2 = -1.0 N: must be >= 0 \(tendons can only pull\)"):
         m.check_actuation(np.r_[np.zeros(6), 1.0, -1.0])
     with pytest.raises(ValueError, match=r"shape \(8,\) = \[alpha \(3\), beta \(3\), "
                                          r"tension \(2\)\]"):
         m.check_actuation(np.zeros(6))
     with pytest.raises(ValueError, match="beta_1 = 0.1 m: must be <= 0"):
         m.check_actuation(np.r_[0, 0, 0, 0.1, 0, 0, 0, 0])
-    with pytest.raises(ValueError, match="--tension: this robot has 2 tendons"):
+    with pytest.raises(ValueError, match=r"--tension: expected 2 values \(one per tendon\)"):
         m.actuation_from_options(tension=[1.0])
     assert not bool(m.is_admissible(jnp.r_[jnp.zeros(6), 1.0, -1.0]))
     lo, hi = m.actuation_bounds()

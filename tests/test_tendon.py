@@ -429,11 +429,12 @@ def test_bad_routes_are_refused(route, match):
 
 
 def test_bad_actuation_and_ends_are_refused():
-    with pytest.raises(ValueError, match=r"tension\[1\] = -0.5"):
+    with pytest.raises(ValueError,
+                       match=r"tension_2 = -0.5 N: must be >= 0 \(tendons can only pull\)"):
         MIXED.check_actuation([1.0, -0.5, 0.0, 0.0])
-    with pytest.raises(ValueError, match="one value per tendon"):
+    with pytest.raises(ValueError, match=r"shape \(4,\) = \[tension \(4\)\]"):
         MIXED.check_actuation([1.0, 2.0])
-    with pytest.raises(ValueError, match="4 tendons, got 2 values"):
+    with pytest.raises(ValueError, match=r"--tension: expected 4 values \(one per tendon\), got 2"):
         MIXED.actuation_from_options(tension=[1.0, 2.0])
     with pytest.raises(ValueError, match="--alpha"):
         MIXED.actuation_from_options(alpha=[0.1])

@@ -2,6 +2,7 @@
 validation issue, each refused before anything is compiled, with the command line's
 message."""
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -81,5 +82,45 @@ def test_solve_batch_refuses_an_inadmissible_row():
         cj.solve_batch(CTR, q)
     tensions = np.ones((3, 6))
     tensions[1, 4] = -0.5
-    with pytest.raises(ValueError, match=r"q\[1\]: tension\[4\] = -0.5 N"):
+    with pytest.raises(ValueError, match=r"q\[1\]: tension_5 = -0.5 N"):
         cj.solve_batch(TENDON, tensions)
+
+
+@pytest.mark.parametrize("name", ["table5_1", "tendon_prototype", "planar_prototype",
+                                  "concentric_tendon"])
+def test_one_validator_concrete_and_traced(name):
+    """`check_actuation` (concrete, naming the value), `is_admissible` (traced, also with
+    the model's own parameters traced) and `actuation_constraints` are one rule set:
+    they agree on actuations scattered across the limits."""
+    model = cj.load_robot(name)
+    lo, hi = (np.asarray(b) for b in (
+        model.actuation_bounds() if name != "tendon_prototype"
+        else (np.zeros(6), np.full(6, 5.0))))
+    span = hi - lo
+    rng = np.random.default_rng(3)
+    # Admissible draws, perturbed: near every limit, on both sides.
+    unit = rng.uniform(size=(300, lo.shape[0]))
+    if name == "tendon_prototype":  # tensions have no upper bound to sample to
+        admissible = lo + span * unit
+    else:
+        admissible = np.stack([np.asarray(model.actuation_from_unit(jnp.asarray(u)))
+                               for u in unit])
+    qs = admissible + 0.08 * span * rng.standard_normal(admissible.shape)
+    traced = np.asarray(eqx.filter_jit(eqx.filter_vmap(
+        lambda m, q: m.is_admissible(q), in_axes=(None, 0)))(model, jnp.asarray(qs)))
+    c = np.asarray(eqx.filter_vmap(model.actuation_constraints)(jnp.asarray(qs)))
+    concrete = []
+    for q in qs:
+        try:
+            model.check_actuation(q)
+            concrete.append(True)
+        except ValueError:
+            concrete.append(False)
+    concrete = np.asarray(concrete)
+    assert 0.1 < concrete.mean() < 0.9  # both sides sampled
+    np.testing.assert_array_equal(traced, concrete)
+    strict_ok = np.all(c <= 1e-12, axis=1)
+    np.testing.assert_array_equal(strict_ok[concrete], True)
+    assert model.actuation_spec.size == model.num_actuators
+    assert [label for label, _ in model.actuator_labels()] == [
+        label for g in model.actuation_spec.groups for label in g.labels()]

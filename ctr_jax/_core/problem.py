@@ -12,11 +12,14 @@ import abc
 from typing import ClassVar, NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import Actuation, Mat3, State, Unknowns, Vec3
 from .._load import Load
+from .actuation import ActuationSpec, ActuatorGroup
 
 
 class Segment(NamedTuple):
@@ -297,32 +300,46 @@ class AbstractRobotModel(eqx.Module):
 
         return FixedStep()
 
+    # --- actuation: declared once, read by every user (see `_core/actuation.py`) ---------
+
+    @property
+    def actuation_spec(self) -> ActuationSpec:
+        """The actuation as data: named groups with units, ranges and defaults, and
+        linear admissibility rules ([`ActuationSpec`][]). The methods below read it;
+        models with actuators declare it. Default: no actuators, or one generic group
+        `q1, q2, …` ranging over `actuation_bounds` where a model overrides that, else
+        unbounded."""
+        n = self.num_actuators
+        if n == 0:
+            return ActuationSpec(())
+        dtype = jnp.result_type(float)
+        if type(self).actuation_bounds is not AbstractRobotModel.actuation_bounds:
+            lo, hi = self.actuation_bounds()
+            limits = "both"
+        else:
+            lo, hi, limits = np.full(n, -np.inf), np.full(n, np.inf), "none"
+        group = ActuatorGroup("q", "", jnp.asarray(lo, dtype), jnp.asarray(hi, dtype),
+                              jnp.zeros(n, dtype), limits=limits, label="q{i}")
+        return ActuationSpec((group,))
+
     def default_actuation(self) -> Actuation:
-        """The actuation used when none is given (the robot at rest)."""
-        return jnp.zeros(self.num_actuators)
+        """The actuation used when none is given (the robot at rest): the groups'
+        defaults."""
+        return self.actuation_spec.default()
 
     def check_actuation(self, q) -> None:
-        """Raise `ValueError` (naming the value) for an inadmissible concrete actuation.
-        Called outside `jit` by the command line and by user-facing helpers."""
-        q = jnp.asarray(q)
-        if q.shape != (self.num_actuators,):
-            raise ValueError(
-                f"actuation must have shape ({self.num_actuators},), got {q.shape}"
-            )
+        """Raise `ValueError` (naming the value) for an inadmissible concrete actuation:
+        the shape, a non-finite entry, the first limit or rule of `actuation_spec` it
+        breaks. Called outside `jit` by the command line and by user-facing helpers."""
+        self.actuation_spec.check(q)
 
-    def actuation_from_options(
-        self, *, alpha=None, beta=None, tension=None
-    ) -> Actuation:
-        """The actuation vector from command-line style options: `alpha` (rad, one per
-        tube), `beta` (m, one per tube), `tension` (N, one per tendon). Models that take
-        some of them override this; the default takes none. Raises `ValueError` naming
-        the option that does not apply or the value that is inadmissible."""
-        for name, value in (("alpha", alpha), ("beta", beta), ("tension", tension)):
-            if value is not None:
-                raise ValueError(
-                    f"--{name}: a {type(self).__name__} has no such actuation"
-                )
-        return self.default_actuation()
+    def actuation_from_options(self, **values) -> Actuation:
+        """The actuation vector from values per actuator group, by the group's name
+        (`alpha=` rad and `beta=` m, one per tube; `tension=` N, one per tendon; …; a
+        group not given takes its default; `None` is not given). Raises `ValueError`
+        naming a group the model does not have, a wrong count, or the inadmissible
+        value."""
+        return self.actuation_spec.from_groups(**values)
 
     def plot_layers(self, solution) -> list[tuple[str, Float[Array, "nodes 3"]]]:
         """Curves to draw for a solution, as (label, positions) pairs. Default: the
@@ -335,17 +352,25 @@ class AbstractRobotModel(eqx.Module):
 
     def actuator_labels(self) -> list[tuple[str, str]]:
         """`(name, SI unit)` of each actuator, in actuation order, for reports (the
-        Jacobian's columns are per unit of these). Default `("q1", "")`, …"""
-        return [(f"q{i + 1}", "") for i in range(self.num_actuators)]
+        Jacobian's columns are per unit of these)."""
+        return self.actuation_spec.labels()
 
     # --- actuation space (workspace sampling, control) -----------------------------------
 
     def actuation_bounds(self) -> tuple[Actuation, Actuation]:
-        """Lower and upper bounds of each actuator (a box around the admissible set).
-        Models with actuators override this."""
-        if self.num_actuators == 0:
-            return jnp.zeros(0), jnp.zeros(0)
-        raise NotImplementedError(f"{type(self).__name__} declares no actuation bounds")
+        """Lower and upper bounds of each actuator (a box around the admissible set, for
+        sampling): the groups' ranges. Raises `NotImplementedError` where a range is
+        unbounded (tendon tensions have no upper limit)."""
+        lo, hi = self.actuation_spec.box()
+        try:
+            finite = bool(np.all(np.isfinite(np.concatenate([np.asarray(lo), np.asarray(hi)]))))
+        except jax.errors.TracerArrayConversionError:  # traced parameters: finite by
+            finite = True  # construction (an infinite range is a constant)
+        if not finite:
+            raise NotImplementedError(
+                f"{type(self).__name__} declares no bounds for every actuator"
+            )
+        return lo, hi
 
     def actuation_from_unit(self, unit: Float[Array, " actuation"]) -> Actuation:
         """Map a point of the unit cube $[0, 1]^{n_q}$ onto an admissible actuation
@@ -355,7 +380,11 @@ class AbstractRobotModel(eqx.Module):
         return lo + unit * (hi - lo)
 
     def is_admissible(self, q: Actuation) -> Bool[Array, ""]:
-        """Whether `q` satisfies the actuation constraints (traceable). Default: inside
-        `actuation_bounds`."""
-        lo, hi = self.actuation_bounds()
-        return jnp.all((q >= lo) & (q <= hi))
+        """Whether `q` satisfies every limit and rule of `actuation_spec` (traceable;
+        the rules of `check_actuation`)."""
+        return self.actuation_spec.is_admissible(q)
+
+    def actuation_constraints(self, q: Actuation) -> Float[Array, " constraints"]:
+        """The same limits and rules as values $c(q) \\le 0$ (traceable; for
+        controllers' joint-limit handling, `ctr_jax.control`)."""
+        return self.actuation_spec.constraint_values(q)

@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from .._core.actuation import ActuationSpec, ActuatorGroup, Rule, numpy_if_concrete
 from .._core.problem import AbstractRobotModel, Segment
 from .._load import Load
 from ..lie import rot_z, rotation_tangents, times_hat, times_hat_rows, transpose_times
@@ -78,6 +79,66 @@ class _Section(NamedTuple):
     ux: Array  # u*_i components (0 where straight or absent); uy, uz None if zero
     uy: Array | None
     uz: Array | None
+
+
+def _lengths(robot):
+    """$L_i$ as NumPy values where the tube parameters are concrete (the usual case:
+    the actuation checks then run without JAX dispatch), else as traced arrays."""
+    return (numpy_if_concrete(robot.straight_length)
+            + numpy_if_concrete(robot.curved_length))
+
+
+def tube_actuator_groups(robot) -> tuple[ActuatorGroup, ActuatorGroup]:
+    """The actuator groups of concentric tubes: α (rad; sampled from $[-\\pi, \\pi]$,
+    not limited) and β (m, limited to $[-L_i, 0]$), one per tube, innermost first, both
+    0 at rest. (Module functions: an equinox bound method costs more to build than
+    the check it serves.)"""
+    n = robot.num_tubes
+    zeros = np.zeros(n)
+    lengths = _lengths(robot)
+    per = "one per tube, innermost first"
+    alpha = ActuatorGroup("alpha", "rad", np.full(n, -np.pi), np.full(n, np.pi),
+                          zeros, limits="none", per=per)
+    beta = ActuatorGroup(
+        "beta", "m", -lengths, zeros, zeros, per=per,
+        lower_reason="-L_i: the tube would lie entirely behind s = 0",
+        upper_reason="tube bases stay behind s = 0",
+    )
+    return alpha, beta
+
+def tube_actuation_rules(robot, size: int) -> list[Rule]:
+    """Beyond each β's range: every inner tube's base behind the next one's
+    ($\\beta_i \\le \\beta_{i+1}$) and its end beyond it
+    ($\\beta_{i+1} + L_{i+1} \\le \\beta_i + L_i$), and the innermost tube's end
+    in front of $s = 0$ ($\\beta_1 + L_1 > 0$); coefficient rows of length `size`
+    (the tubes' actuators first)."""
+    n = robot.num_tubes
+    L = _lengths(robot)
+
+    def row(entries):
+        r = [0.0] * size
+        for j, a in entries:
+            r[j] = a
+        return tuple(r)
+
+    rules = []
+    for i in range(n - 1):
+        b, b_next = n + i, n + i + 1
+        rules.append(Rule(
+            row([(b, 1.0), (b_next, -1.0)]), 0.0,
+            f"beta_{i + 1} = {{q[{b}]!r}} m > beta_{i + 2} = {{q[{b_next}]!r}} m: inner "
+            "tube bases must lie behind outer ones (beta_1 <= ... <= beta_n)"))
+        rules.append(Rule(
+            row([(b_next, 1.0), (b, -1.0)]), L[i] - L[i + 1],
+            f"beta_{i + 1} = {{q[{b}]!r}} m puts the end of tube {i + 1} behind the end "
+            f"of tube {i + 2} (beta_{i + 2} = {{q[{b_next}]!r}} m): inner tubes must "
+            "reach at least as far as outer ones (beta_i + L_i >= beta_i+1 + L_i+1)"))
+    length = "" if not isinstance(L, np.ndarray) else f" (length {float(L[0])!r} m)"
+    rules.append(Rule(
+        row([(n, -1.0)]), L[0],
+        f"beta_1 = {{q[{n}]!r}} m retracts the innermost tube{length} entirely behind "
+        "s = 0", strict=True))
+    return rules
 
 
 def _tsum(terms):
@@ -195,88 +256,12 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         n = self.num_tubes
         return q[:n], q[n : 2 * n]
 
-    def actuator_labels(self):
-        n = self.num_tubes
-        return ([(f"alpha_{i + 1}", "rad") for i in range(n)]
-                + [(f"beta_{i + 1}", "m") for i in range(n)])
-
-    def default_actuation(self):
-        """All tubes at α = 0 and β = 0 (fully extended, bases at $s = 0$)."""
-        return jnp.zeros(2 * self.num_tubes, dtype=jnp.result_type(float))
-
-    def check_actuation(self, q) -> None:
-        """Raise `ValueError` naming the value for an inadmissible actuation:
-        $\\beta_i \\le 0$, $\\beta_1 \\le \\dots \\le \\beta_n$,
-        $\\beta_i + L_i \\ge \\beta_{i+1} + L_{i+1}$, and $\\beta_1 + L_1 > 0$."""
-        q = np.asarray(q, dtype=float)
-        n = self.num_tubes
-        if q.shape != (2 * n,):
-            raise ValueError(
-                f"actuation must have shape ({2 * n},) = [alpha ({n}), beta ({n})], "
-                f"got {q.shape}"
-            )
-        if not np.all(np.isfinite(q)):
-            raise ValueError(f"actuation must be finite, got {q.tolist()}")
-        beta = [float(b) for b in q[n:]]
-        # In NumPy: a jnp sum here cost ~0.2 ms per call of every checked solve.
-        lengths = (np.asarray(self.straight_length) + np.asarray(self.curved_length)).tolist()
-        tol = 1e-12
-        for i in range(n):
-            if beta[i] > tol:
-                raise ValueError(
-                    f"beta_{i + 1} = {beta[i]!r} m: must be <= 0 (tube bases stay behind s = 0)"
-                )
-        for i in range(n - 1):
-            if beta[i] > beta[i + 1] + tol:
-                raise ValueError(
-                    f"beta_{i + 1} = {beta[i]!r} m > beta_{i + 2} = {beta[i + 1]!r} m: "
-                    "inner tube bases must lie behind outer ones (beta_1 <= ... <= beta_n)"
-                )
-            end_i, end_o = beta[i] + lengths[i], beta[i + 1] + lengths[i + 1]
-            if end_i < end_o - tol:
-                raise ValueError(
-                    f"beta_{i + 1} = {beta[i]!r} m puts the end of tube {i + 1} at "
-                    f"{end_i!r} m, behind the end of tube {i + 2} at {end_o!r} m: inner "
-                    "tubes must reach at least as far as outer ones "
-                    "(beta_i + L_i >= beta_i+1 + L_i+1)"
-                )
-        if beta[0] + lengths[0] <= 0:
-            raise ValueError(
-                f"beta_1 = {beta[0]!r} m retracts the innermost tube (length "
-                f"{lengths[0]!r} m) entirely behind s = 0"
-            )
-
-    def actuation_from_options(self, *, alpha=None, beta=None, tension=None):
-        """$q = [\\alpha; \\beta]$ from `alpha` (rad, one per tube, innermost first;
-        default 0) and `beta` (m, one per tube; default: see `default_actuation`).
-        Raises `ValueError` naming the option or the inadmissible value."""
-        if tension is not None:
-            raise ValueError("--tension: a concentric-tube robot has no tendons")
-        n = self.num_tubes
-        q0 = np.asarray(self.default_actuation())
-        out = []
-        for name, value, default in (("alpha", alpha, q0[:n]), ("beta", beta, q0[n:])):
-            if value is None:
-                out.append(default)
-                continue
-            value = np.asarray(value, dtype=float).reshape(-1)
-            if value.shape != (n,):
-                raise ValueError(
-                    f"--{name}: expected {n} values (one per tube, innermost first), "
-                    f"got {value.shape[0]}"
-                )
-            out.append(value)
-        q = _f(np.concatenate(out))
-        self.check_actuation(q)
-        return q
-
-    def actuation_bounds(self):
-        """α in $[-\\pi, \\pi]$, $\\beta_i$ in $[-L_i, 0]$ (a box around the admissible
-        set)."""
-        n = self.num_tubes
-        lo = jnp.concatenate([jnp.full(n, -jnp.pi), -self.lengths])
-        hi = jnp.concatenate([jnp.full(n, jnp.pi), jnp.zeros(n)])
-        return lo, hi
+    @property
+    def actuation_spec(self) -> ActuationSpec:
+        """$q = [\\alpha; \\beta]$: see [`tube_actuator_groups`][] and
+        [`tube_actuation_rules`][]."""
+        return ActuationSpec(tube_actuator_groups(self),
+                             tube_actuation_rules(self, 2 * self.num_tubes))
 
     def actuation_from_unit(self, unit):
         """The unit cube onto admissible actuations: α affinely onto $[-\\pi, \\pi]$;
@@ -295,31 +280,6 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         if n == 1:
             betas[0] = -unit[1] * L[0] * (1.0 - 1e-6)
         return jnp.concatenate([alpha, jnp.stack(betas)])
-
-    def actuation_constraints(self, q):
-        """The translation constraints as values $c(q) \\le 0$ (linear in $q$; the
-        rotations are free): $\\beta_i \\le 0$, $-L_i \\le \\beta_i$, every inner tube's
-        base behind the next one's ($\\beta_i \\le \\beta_{i+1}$) and its end beyond it
-        ($\\beta_{i+1} + L_{i+1} \\le \\beta_i + L_i$). For control
-        (`ctr_jax.control`)."""
-        beta = self.split_actuation(q)[1]
-        ends = beta + self.lengths
-        n = self.num_tubes
-        parts = [beta, -self.lengths - beta]
-        if n > 1:
-            parts += [beta[:-1] - beta[1:], ends[1:] - ends[:-1]]
-        return jnp.concatenate(parts)
-
-    def is_admissible(self, q):
-        """The constraints of `check_actuation`, traceable."""
-        n = self.num_tubes
-        beta = self.split_actuation(q)[1]
-        ends = beta + self.lengths
-        tol = 1e-12
-        ok = jnp.all(beta <= tol) & (ends[0] > 0.0)
-        if n > 1:
-            ok = ok & jnp.all(beta[:-1] <= beta[1:] + tol) & jnp.all(ends[:-1] >= ends[1:] - tol)
-        return ok
 
     def homotopy(self, q, load, fraction, path=0):
         """Rotate the tubes from aligned (fraction 0: every tube at the base angle of a

@@ -31,11 +31,22 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from .._core.actuation import ActuationSpec, ActuatorGroup
 from .._load import Load
 from ..lie import transpose_times
-from .concentric import LoadedConcentricTubeRobot, _f, _first
+from .concentric import (
+    LoadedConcentricTubeRobot,
+    _f,
+    _first,
+    default_steps,
+    tube_actuation_rules,
+    tube_actuator_groups,
+)
 from .tendon import check_route
 from .tendon_routes import AbstractRoute, _concrete, route_samples, tendon_tangent
+
+MIN_STEPS = 32
+"""Fewest default RK4 steps per segment (see `ConcentricTendonRobot`)."""
 
 
 class ConcentricTendonRobot(LoadedConcentricTubeRobot):
@@ -53,6 +64,13 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
       tip make a multi-section tendon robot.
     - `cross_section_radius`: largest admissible distance of a tendon from tube 1's
       axis (m); default: tube 1's outer radius.
+    - `steps_per_segment`: RK4 steps per segment of the default integrator; default:
+      the tubes' rule (by their precurvature, see
+      [`LoadedConcentricTubeRobot.default_integrator`][]) but at least 32, since the
+      tendons and the loads bend tube 1 well beyond its precurvature. On
+      `robots/concentric_tendon.toml`, 64 random actuations against RK4 at 256 steps:
+      tip error ≤ 0.13 µm without load at the tubes' 16 steps; under a tip force of
+      0.1 N (PL²/EI ≈ 5 on the exposed part) 1.97 µm at 16 steps, 0.12 µm at 32.
 
     Routes that touch the axis (no moment arm) or leave the cross section, and ends
     outside tube 1, are refused with a `ValueError`.
@@ -70,6 +88,7 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
         ends: ArrayLike | None = None,
         *,
         cross_section_radius: float | None = None,
+        steps_per_segment: int | None = None,
     ):
         if type(tubes) is not LoadedConcentricTubeRobot:
             raise TypeError(
@@ -90,8 +109,12 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
         for name in ("outer_diameter", "inner_diameter", "youngs_modulus",
                      "shear_modulus", "straight_length", "curved_length",
                      "precurvatures", "base_position", "base_rotation",
-                     "steps_per_segment", "formulation"):
+                     "formulation"):
             setattr(self, name, getattr(tubes, name))
+        if steps_per_segment is None:
+            steps_per_segment = max(MIN_STEPS, default_steps(tubes.precurvatures,
+                                                             tubes.curved_length))
+        self.steps_per_segment = int(steps_per_segment)
         length = _concrete(tubes.lengths[0])
         if length is None:
             raise ValueError("ConcentricTendonRobot must be built from concrete tubes")
@@ -227,77 +250,34 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
 
     # --- actuation -----------------------------------------------------------------------
 
-    def actuator_labels(self):
-        return super().actuator_labels() + [
-            (f"tension_{i + 1}", "N") for i in range(self.num_tendons)
-        ]
-
-    def default_actuation(self):
-        return jnp.concatenate(
-            [super().default_actuation(), jnp.zeros(self.num_tendons, jnp.result_type(float))]
-        )
-
-    def check_actuation(self, q) -> None:
-        """The tubes' rules on $[\\alpha; \\beta]$ and one finite tension
-        $\\tau_i \\ge 0$ per tendon."""
-        arr = np.asarray(q, dtype=float)
-        n, m = self.num_tubes, self.num_tendons
-        if arr.shape != (2 * n + m,):
-            raise ValueError(
-                f"actuation must have shape ({2 * n + m},) = [alpha ({n}), beta ({n}), "
-                f"tension ({m})], got {arr.shape}"
-            )
-        super().check_actuation(arr[: 2 * n])
-        for i, t in enumerate(arr[2 * n :].tolist()):
-            if not np.isfinite(t):
-                raise ValueError(f"tension[{i}] = {t!r}: must be finite")
-            if t < 0:
-                raise ValueError(
-                    f"tension[{i}] = {t!r} N: tendons can only pull (tension must be >= 0)"
-                )
-
-    def actuation_from_options(self, *, alpha=None, beta=None, tension=None):
-        """$q = [\\alpha; \\beta; \\tau]$ from `alpha`, `beta` (one per tube, see the
-        tubes' model) and `tension` (N, one per tendon; default 0)."""
-        tubes = self.tubes_model.actuation_from_options(alpha=alpha, beta=beta)
-        if tension is None:
-            tau = np.zeros(self.num_tendons)
-        else:
-            tau = np.asarray([float(t) for t in tension])
-            if tau.shape != (self.num_tendons,):
-                raise ValueError(
-                    f"--tension: this robot has {self.num_tendons} tendons, got "
-                    f"{tau.shape[0]} values {tau.tolist()}"
-                )
-        q = jnp.concatenate([tubes, _f(tau)])
-        self.check_actuation(q)
-        return q
+    @property
+    def actuation_spec(self) -> ActuationSpec:
+        """The tubes' α and β with their rules, then one tension $\\tau_i \\ge 0$ (N)
+        per tendon, 0 at rest (no upper limit: see `actuation_bounds`)."""
+        m = self.num_tendons
+        tension = ActuatorGroup("tension", "N", np.zeros(m), np.full(m, np.inf),
+                                np.zeros(m), per="one per tendon",
+                                lower_reason="tendons can only pull")
+        return ActuationSpec((*tube_actuator_groups(self), tension),
+                             tube_actuation_rules(self, self.num_actuators))
 
     def actuation_bounds(self):
         """The tubes' box, and tensions in $[0, \\tau_{max}]$ with $\\tau_{max}$ the
         tension whose termination moment alone bends tube 1 through one radian over
-        its length: $E_1I_1 / (L_1 \\max_i \\|r_i(e_i)\\|)$ (a scale for sampling;
-        override with explicit bounds where the hardware allows more)."""
-        lo, hi = super().actuation_bounds()
+        its length, $E_1I_1 / (L_1 \\max_i \\|r_i(e_i)\\|)$: a scale for sampling,
+        not a limit (pass explicit bounds where the hardware allows more)."""
+        lo, hi = self.actuation_spec.box()
         arms = route_samples(self.routes, self.ends)
         arm = jnp.max(jnp.sqrt(arms[0] ** 2 + arms[1] ** 2))
         top = self.bending_stiffness[0] / (self.lengths[0] * arm)
-        m = self.num_tendons
-        return (jnp.concatenate([lo, jnp.zeros(m)]),
-                jnp.concatenate([hi, jnp.full(m, top)]))
+        n = 2 * self.num_tubes
+        return lo, jnp.concatenate([hi[:n], jnp.full(self.num_tendons, top)])
 
     def actuation_from_unit(self, unit):
         n = 2 * self.num_tubes
         lo, hi = self.actuation_bounds()
         tubes = super().actuation_from_unit(unit[:n])
         return jnp.concatenate([tubes, lo[n:] + unit[n:] * (hi[n:] - lo[n:])])
-
-    def actuation_constraints(self, q):
-        """The tubes' translation constraints, then $-\\tau \\le 0$."""
-        return jnp.concatenate([super().actuation_constraints(q), -self.tensions(q)])
-
-    def is_admissible(self, q):
-        return super().is_admissible(q) & jnp.all(self.tensions(q) >= 0.0)
 
     # --- outputs -------------------------------------------------------------------------
 

@@ -22,8 +22,10 @@ from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
+from .._core.actuation import ActuationSpec, ActuatorGroup, numpy_if_concrete
 from .._core.problem import AbstractRobotModel, Segment
 from ..lie import rot_z
 
@@ -165,18 +167,14 @@ class PlanarTendonRobot(AbstractRobotModel):
 
     # --- actuation --------------------------------------------------------------------
 
-    def check_actuation(self, q):
-        super().check_actuation(q)
-        q = jnp.asarray(q)
-        if not bool(jnp.all(jnp.isfinite(q))):
-            raise ValueError(f"torques {q.tolist()}: must be finite")
-
-    def actuator_labels(self):
-        return [(f"tau_{i + 1}", "N*m") for i in range(self.num_actuators)]
-
-    def actuation_bounds(self):
-        ones = jnp.ones(self.num_actuators, self.max_torque.dtype)
-        return -self.max_torque * ones, self.max_torque * ones
+    @property
+    def actuation_spec(self) -> ActuationSpec:
+        """One torque per actuator (N·m), limited to $\\pm$`max_torque`, 0 at rest."""
+        n = self.num_actuators
+        top = numpy_if_concrete(self.max_torque) * np.ones(n)
+        group = ActuatorGroup("torque", "N*m", -top, top, np.zeros(n), label="tau_{i}",
+                              per="one per actuator")
+        return ActuationSpec((group,))
 
     def describe(self) -> dict:
         return {

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from .._core.actuation import ActuationSpec, ActuatorGroup
 from .._core.problem import AbstractRobotModel, Segment
 from .._load import Load
 from ..lie import times_hat_rows
@@ -788,50 +789,13 @@ class TendonRobot(AbstractRobotModel):
 
     # --- actuation --------------------------------------------------------------------
 
-    def check_actuation(self, q) -> None:
-        """Raise `ValueError` unless `q` holds one finite, non-negative tension per
-        tendon (N)."""
-        arr = np.asarray(q, dtype=float)
-        if arr.shape != (self.num_tendons,):
-            raise ValueError(
-                f"tension must have one value per tendon ({self.num_tendons}), got "
-                f"{arr.reshape(-1).tolist()}"
-            )
-        for i, t in enumerate(arr.tolist()):
-            if not np.isfinite(t):
-                raise ValueError(f"tension[{i}] = {t!r}: must be finite")
-            if t < 0:
-                raise ValueError(
-                    f"tension[{i}] = {t!r} N: tendons can only pull (tension must be "
-                    ">= 0)"
-                )
-
-    def actuator_labels(self):
-        return [(f"tension_{i + 1}", "N") for i in range(self.num_tendons)]
-
-    def is_admissible(self, q):
-        """Every tension $\\ge 0$ (traceable; the rule of `check_actuation`)."""
-        return jnp.all(q >= 0.0)
-
-    def actuation_constraints(self, q):
-        """$c(q) = -q \\le 0$: tendons only pull (for controllers' limit handling,
-        see [`ctr_jax.control.actuation_constraints`][])."""
-        return -q
-
-    def actuation_from_options(self, *, alpha=None, beta=None, tension=None):
-        for name, value in (("alpha", alpha), ("beta", beta)):
-            if value is not None:
-                raise ValueError(f"--{name}: a tendon robot has no such actuation")
-        if tension is None:
-            return self.default_actuation()
-        values = [float(t) for t in tension]
-        if len(values) != self.num_tendons:
-            raise ValueError(
-                f"--tension: this robot has {self.num_tendons} tendons, got "
-                f"{len(values)} values {values}"
-            )
-        self.check_actuation(values)
-        return jnp.asarray(values, dtype=jnp.result_type(float))
+    @property
+    def actuation_spec(self) -> ActuationSpec:
+        """One tension $\\tau_i \\ge 0$ (N) per tendon, no upper limit, 0 at rest."""
+        m = self.num_tendons
+        group = ActuatorGroup("tension", "N", np.zeros(m), np.full(m, np.inf), np.zeros(m),
+                              per="one per tendon", lower_reason="tendons can only pull")
+        return ActuationSpec((group,))
 
     # --- outputs ----------------------------------------------------------------------
 

@@ -5,11 +5,10 @@ from typing import Any
 
 from ..models.concentric import make_robot
 from ..models.concentric_tendon import ConcentricTendonRobot
-from ..models.tendon import check_route
 from ._common import base_pose_from_toml, check_top_level
 from ._schema import Key, RobotFileError, check_table, positive
 from .concentric import tubes_from_toml
-from .tendon import _tendon_from_table
+from .tendon import tendons_from_toml
 
 
 def from_toml(data: dict[str, Any], source: str) -> ConcentricTendonRobot:
@@ -33,24 +32,7 @@ def from_toml(data: dict[str, Any], source: str) -> ConcentricTendonRobot:
             f"{source}: cross_section_radius = {limit!r}: larger than tube 1's outer "
             f"radius {radius!r} m (the tendons run on tube 1)"
         )
-    if "tendons" not in data:
-        raise RobotFileError(f"{source}: [[tendons]]: missing required tables")
-    tables = check_table(
-        {"tendons": data["tendons"]}, {"tendons": Key("tables", required=True)},
-        table="", source=source,
-    )["tendons"]
-    if not tables:
-        raise RobotFileError(f"{source}: [[tendons]]: at least one tendon is needed")
-    routes, ends = [], []
-    for i, table in enumerate(tables):
-        where = f"tendons[{i}]"
-        route, end = _tendon_from_table(table, where, source, length)
-        try:
-            check_route(route, end, limit, name=f"[{where}] route = {table['route']!r}")
-        except ValueError as e:
-            raise RobotFileError(f"{source}: {e}") from None
-        routes.append(route)
-        ends.append(end)
+    routes, ends = tendons_from_toml(data, source, length, limit)
     position, rotation = base_pose_from_toml(data, source)
     tubes_model = make_robot(tubes, base_position=position, base_rotation=rotation)
     return ConcentricTendonRobot(tubes_model, routes, ends, cross_section_radius=limit)

@@ -40,6 +40,23 @@ def from_toml(data, source: str) -> TendonRobot:
     if "backbone" not in data:
         raise RobotFileError(f"{source}: [backbone]: missing required table")
     rod = rod_table(data["backbone"], "backbone", source)
+    limit = top["cross_section_radius"]
+    routes, ends = tendons_from_toml(data, source, rod["length"], limit)
+    position, rotation = base_pose_from_toml(data, source)
+    backbone = rod_from_table(rod, position, rotation)
+    return TendonRobot(
+        backbone,
+        routes,
+        ends,
+        tendon_model=top["tendon_model"],
+        cross_section_radius=limit,
+    )
+
+
+def tendons_from_toml(data, source: str, length: float, limit: float | None):
+    """The `[[tendons]]` tables of a file: `(routes, ends)`, each route checked
+    against `limit` (the largest distance from the centroid, m) on `[0, end]` and each
+    end in `(0, length]`."""
     if "tendons" not in data:
         raise RobotFileError(f"{source}: [[tendons]]: missing required tables")
     tables = check_table(
@@ -48,26 +65,17 @@ def from_toml(data, source: str) -> TendonRobot:
     )["tendons"]
     if not tables:
         raise RobotFileError(f"{source}: [[tendons]]: at least one tendon is needed")
-    position, rotation = base_pose_from_toml(data, source)
-    backbone = rod_from_table(rod, position, rotation)
-    limit = top["cross_section_radius"]
     routes, ends = [], []
     for i, table in enumerate(tables):
         where = f"tendons[{i}]"
-        route, end = _tendon_from_table(table, where, source, rod["length"])
+        route, end = _tendon_from_table(table, where, source, length)
         try:
             check_route(route, end, limit, name=f"[{where}] route = {table['route']!r}")
         except ValueError as e:
             raise RobotFileError(f"{source}: {e}") from None
         routes.append(route)
         ends.append(end)
-    return TendonRobot(
-        backbone,
-        routes,
-        ends,
-        tendon_model=top["tendon_model"],
-        cross_section_radius=limit,
-    )
+    return routes, ends
 
 
 _ROUTE_KEYS = {
