@@ -9,6 +9,7 @@ import pytest
 
 import ctr_jax as cj
 from ctr_jax._core import solve as solve_module
+from ctr_jax._core.actuation import spec_of
 
 TENDON = cj.load_robot("tendon_prototype")
 ROD = cj.load_robot("cantilever")
@@ -122,5 +123,7 @@ def test_one_validator_concrete_and_traced(name):
     strict_ok = np.all(c <= 1e-12, axis=1)
     np.testing.assert_array_equal(strict_ok[concrete], True)
     assert model.actuation_spec.size == model.num_actuators
+    # Kept for a model with concrete parameters (the check runs on every solve).
+    assert spec_of(model) is spec_of(model) and spec_of(model).concrete
     assert [label for label, _ in model.actuator_labels()] == [
         label for g in model.actuation_spec.groups for label in g.labels()]

@@ -13,6 +13,7 @@ constraint.
 """
 
 import math
+import weakref
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -146,6 +147,14 @@ class ActuationSpec:
     # --- layout ---------------------------------------------------------------------
 
     @property
+    def concrete(self) -> bool:
+        """Whether every range and bound is a concrete value (no model parameter is
+        traced), so that the spec may be kept for the model."""
+        values = [g.lower for g in self.groups] + [g.upper for g in self.groups]
+        values += list(self.bounds)
+        return all(isinstance(v, (np.ndarray, float, int, np.floating)) for v in values)
+
+    @property
     def size(self) -> int:
         return sum(g.size for g in self.groups)
 
@@ -245,4 +254,27 @@ class ActuationSpec:
                 raise ValueError(message.format(q=values))
 
 
-__all__ = ["ActuationSpec", "ActuatorGroup", "Rule"]
+# Specs of models with concrete parameters, by model identity: building one costs
+# ~0.1 ms (Table 5.1), several times the check it serves on every checked solve.
+_SPECS: dict[int, tuple[weakref.ref, ActuationSpec]] = {}
+
+
+def spec_of(model) -> ActuationSpec:
+    """`model.actuation_spec`, built once per model object where its parameters are
+    concrete (models are immutable; traced ones are rebuilt every time)."""
+    key = id(model)
+    entry = _SPECS.get(key)
+    if entry is not None and entry[0]() is model:
+        return entry[1]
+    spec = model.actuation_spec
+    if spec.concrete:
+        try:
+            ref = weakref.ref(model)
+        except TypeError:
+            return spec
+        _SPECS[key] = (ref, spec)
+        weakref.finalize(model, _SPECS.pop, key, None)
+    return spec
+
+
+__all__ = ["ActuationSpec", "ActuatorGroup", "Rule", "spec_of"]

@@ -19,7 +19,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import Actuation, Mat3, State, Unknowns, Vec3
 from .._load import Load
-from .actuation import ActuationSpec, ActuatorGroup
+from .actuation import ActuationSpec, ActuatorGroup, spec_of
 
 
 class Segment(NamedTuple):
@@ -325,13 +325,13 @@ class AbstractRobotModel(eqx.Module):
     def default_actuation(self) -> Actuation:
         """The actuation used when none is given (the robot at rest): the groups'
         defaults."""
-        return self.actuation_spec.default()
+        return spec_of(self).default()
 
     def check_actuation(self, q) -> None:
         """Raise `ValueError` (naming the value) for an inadmissible concrete actuation:
         the shape, a non-finite entry, the first limit or rule of `actuation_spec` it
         breaks. Called outside `jit` by the command line and by user-facing helpers."""
-        self.actuation_spec.check(q)
+        spec_of(self).check(q)
 
     def actuation_from_options(self, **values) -> Actuation:
         """The actuation vector from values per actuator group, by the group's name
@@ -339,7 +339,7 @@ class AbstractRobotModel(eqx.Module):
         group not given takes its default; `None` is not given). Raises `ValueError`
         naming a group the model does not have, a wrong count, or the inadmissible
         value."""
-        return self.actuation_spec.from_groups(**values)
+        return spec_of(self).from_groups(**values)
 
     def plot_layers(self, solution) -> list[tuple[str, Float[Array, "nodes 3"]]]:
         """Curves to draw for a solution, as (label, positions) pairs. Default: the
@@ -353,7 +353,7 @@ class AbstractRobotModel(eqx.Module):
     def actuator_labels(self) -> list[tuple[str, str]]:
         """`(name, SI unit)` of each actuator, in actuation order, for reports (the
         Jacobian's columns are per unit of these)."""
-        return self.actuation_spec.labels()
+        return spec_of(self).labels()
 
     # --- actuation space (workspace sampling, control) -----------------------------------
 
@@ -361,7 +361,7 @@ class AbstractRobotModel(eqx.Module):
         """Lower and upper bounds of each actuator (a box around the admissible set, for
         sampling): the groups' ranges. Raises `NotImplementedError` where a range is
         unbounded (tendon tensions have no upper limit)."""
-        lo, hi = self.actuation_spec.box()
+        lo, hi = spec_of(self).box()
         try:
             finite = bool(np.all(np.isfinite(np.concatenate([np.asarray(lo), np.asarray(hi)]))))
         except jax.errors.TracerArrayConversionError:  # traced parameters: finite by
@@ -382,9 +382,9 @@ class AbstractRobotModel(eqx.Module):
     def is_admissible(self, q: Actuation) -> Bool[Array, ""]:
         """Whether `q` satisfies every limit and rule of `actuation_spec` (traceable;
         the rules of `check_actuation`)."""
-        return self.actuation_spec.is_admissible(q)
+        return spec_of(self).is_admissible(q)
 
     def actuation_constraints(self, q: Actuation) -> Float[Array, " constraints"]:
         """The same limits and rules as values $c(q) \\le 0$ (traceable; for
         controllers' joint-limit handling, `ctr_jax.control`)."""
-        return self.actuation_spec.constraint_values(q)
+        return spec_of(self).constraint_values(q)

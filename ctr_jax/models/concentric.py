@@ -106,6 +106,7 @@ def tube_actuator_groups(robot) -> tuple[ActuatorGroup, ActuatorGroup]:
     )
     return alpha, beta
 
+
 def tube_actuation_rules(robot, size: int) -> list[Rule]:
     """Beyond each β's range: every inner tube's base behind the next one's
     ($\\beta_i \\le \\beta_{i+1}$) and its end beyond it
