@@ -17,6 +17,7 @@ import weakref
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
@@ -24,18 +25,18 @@ from jaxtyping import Array, Bool, Float
 _TOL = 1e-12
 
 
-def _concrete(x):
-    try:
-        return np.asarray(x, dtype=float)
-    except Exception:  # a tracer: the value is not known here
+def concrete(x):
+    """`x` as a NumPy array, or `None` while it is being traced."""
+    if isinstance(x, jax.core.Tracer):
         return None
+    return np.asarray(x)
 
 
 def numpy_if_concrete(x):
     """`x` as a NumPy array where it is concrete (so that building a spec and checking
     a concrete actuation dispatch no JAX operation), else `x` itself (traced model
     parameters, e.g. under calibration)."""
-    c = _concrete(x)
+    c = concrete(x)
     return x if c is None else c
 
 
@@ -117,16 +118,16 @@ class ActuationSpec:
             for side, ends, sign in (("lower", g.lower, -1.0), ("upper", g.upper, 1.0)):
                 if g.limits not in ("both", side):
                     continue
-                concrete = _concrete(ends)
+                known = concrete(ends)
                 for i in range(g.size):
-                    if concrete is not None and math.isinf(concrete[i]):
+                    if known is not None and math.isinf(known[i]):
                         continue
                     row = [0.0] * n
                     row[start + i] = sign
                     rows.append(tuple(row))
-                    bounds.append(sign * (ends[i] if concrete is None else concrete[i]))
+                    bounds.append(sign * (ends[i] if known is None else known[i]))
                     word = ">=" if side == "lower" else "<="
-                    value = "" if concrete is None else f" {concrete[i]:g}"
+                    value = "" if known is None else f" {known[i]:g}"
                     reason = g.lower_reason if side == "lower" else g.upper_reason
                     text = f"must be {word}{value}" + (f" ({reason})" if reason else "")
                     messages.append(
@@ -175,14 +176,6 @@ class ActuationSpec:
             return z, z
         return (jnp.concatenate([g.lower for g in self.groups]),
                 jnp.concatenate([g.upper for g in self.groups]))
-
-    def split(self, q) -> dict[str, Array]:
-        """The entries of `q` by group name."""
-        out, start = {}, 0
-        for g in self.groups:
-            out[g.name] = q[start : start + g.size]
-            start += g.size
-        return out
 
     def from_groups(self, **values) -> Float[Array, " actuators"]:
         """$q$ from per-group values by name (`alpha=[...]`, `tension=[...]`; a group
@@ -277,4 +270,4 @@ def spec_of(model) -> ActuationSpec:
     return spec
 
 
-__all__ = ["ActuationSpec", "ActuatorGroup", "Rule", "spec_of"]
+__all__ = ["ActuationSpec", "ActuatorGroup", "Rule", "concrete", "numpy_if_concrete", "spec_of"]

@@ -12,14 +12,13 @@ import abc
 from typing import ClassVar, NamedTuple
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import Actuation, Mat3, State, Unknowns, Vec3
 from .._load import Load
-from .actuation import ActuationSpec, ActuatorGroup, spec_of
+from .actuation import ActuationSpec, ActuatorGroup, concrete, numpy_if_concrete, spec_of
 
 
 class Segment(NamedTuple):
@@ -312,14 +311,12 @@ class AbstractRobotModel(eqx.Module):
         n = self.num_actuators
         if n == 0:
             return ActuationSpec(())
-        dtype = jnp.result_type(float)
         if type(self).actuation_bounds is not AbstractRobotModel.actuation_bounds:
-            lo, hi = self.actuation_bounds()
+            lo, hi = (numpy_if_concrete(b) for b in self.actuation_bounds())
             limits = "both"
         else:
             lo, hi, limits = np.full(n, -np.inf), np.full(n, np.inf), "none"
-        group = ActuatorGroup("q", "", jnp.asarray(lo, dtype), jnp.asarray(hi, dtype),
-                              jnp.zeros(n, dtype), limits=limits, label="q{i}")
+        group = ActuatorGroup("q", "", lo, hi, np.zeros(n), limits=limits, label="q{i}")
         return ActuationSpec((group,))
 
     def default_actuation(self) -> Actuation:
@@ -362,11 +359,9 @@ class AbstractRobotModel(eqx.Module):
         sampling): the groups' ranges. Raises `NotImplementedError` where a range is
         unbounded (tendon tensions have no upper limit)."""
         lo, hi = spec_of(self).box()
-        try:
-            finite = bool(np.all(np.isfinite(np.concatenate([np.asarray(lo), np.asarray(hi)]))))
-        except jax.errors.TracerArrayConversionError:  # traced parameters: finite by
-            finite = True  # construction (an infinite range is a constant)
-        if not finite:
+        known = [concrete(b) for b in (lo, hi)]
+        # Traced ranges are finite by construction (an infinite range is a constant).
+        if all(k is not None for k in known) and not np.all(np.isfinite(np.concatenate(known))):
             raise NotImplementedError(
                 f"{type(self).__name__} declares no bounds for every actuator"
             )

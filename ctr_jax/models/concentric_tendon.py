@@ -31,19 +31,17 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from .._core.actuation import ActuationSpec, ActuatorGroup
+from .._core.actuation import ActuationSpec, ActuatorGroup, concrete, spec_of
 from .._load import Load
 from ..lie import transpose_times
 from .concentric import (
     LoadedConcentricTubeRobot,
-    _f,
     _first,
-    default_steps,
     tube_actuation_rules,
     tube_actuator_groups,
 )
-from .tendon import check_route
-from .tendon_routes import AbstractRoute, _concrete, route_samples, tendon_tangent
+from .tendon import tendon_layout
+from .tendon_routes import AbstractRoute, route_samples, tendon_tangent
 
 MIN_STEPS = 32
 """Fewest default RK4 steps per segment (see `ConcentricTendonRobot`)."""
@@ -65,7 +63,7 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
     - `cross_section_radius`: largest admissible distance of a tendon from tube 1's
       axis (m); default: tube 1's outer radius.
     - `steps_per_segment`: RK4 steps per segment of the default integrator; default:
-      the tubes' rule (by their precurvature, see
+      the tubes' own (by their precurvature unless set, see
       [`LoadedConcentricTubeRobot.default_integrator`][]) but at least 32, since the
       tendons and the loads bend tube 1 well beyond its precurvature. On
       `robots/concentric_tendon.toml`, 64 random actuations against RK4 at 256 steps:
@@ -97,57 +95,26 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
             )
         if tubes.formulation != "moment":
             raise ValueError("tubes must use the 'moment' formulation")
-        routes = tuple(routes)
-        if not routes:
-            raise ValueError("a tendon-actuated tube needs at least one tendon route")
-        for i, route in enumerate(routes):
-            if not isinstance(route, AbstractRoute):
-                raise TypeError(
-                    f"routes[{i}] must be a tendon route (StraightRoute, HelicalRoute, "
-                    f"PolynomialAngleRoute, TabulatedRoute), got {type(route).__name__}"
-                )
         for name in ("outer_diameter", "inner_diameter", "youngs_modulus",
                      "shear_modulus", "straight_length", "curved_length",
                      "precurvatures", "base_position", "base_rotation",
                      "formulation"):
             setattr(self, name, getattr(tubes, name))
         if steps_per_segment is None:
-            steps_per_segment = max(MIN_STEPS, default_steps(tubes.precurvatures,
-                                                             tubes.curved_length))
+            steps_per_segment = max(MIN_STEPS,
+                                    tubes.default_integrator().steps_per_segment)
         self.steps_per_segment = int(steps_per_segment)
-        length = _concrete(tubes.lengths[0])
+        length = concrete(tubes.lengths[0])
         if length is None:
             raise ValueError("ConcentricTendonRobot must be built from concrete tubes")
-        length = float(length)
-        dtype = jnp.result_type(float)
-        ends = jnp.full((len(routes),), length, dtype) if ends is None else _f(ends)
-        if ends.shape != (len(routes),):
-            raise ValueError(
-                f"ends must have one entry per tendon ({len(routes)}), got shape "
-                f"{ends.shape}"
-            )
-        ends_np = _concrete(ends)
-        if ends_np is None:
-            raise ValueError("ConcentricTendonRobot must be built from concrete tendon ends")
-        early = []
-        for i, end in enumerate(ends_np.tolist()):
-            if not (0.0 < end <= length * (1 + 1e-12)):
-                raise ValueError(
-                    f"ends[{i}] = {end!r}: a tendon must end on tube 1, in (0, {length}] m "
-                    "along it from its base"
-                )
-            if end < length * (1 - 1e-12):
-                early.append(i)
         tube_radius = 0.5 * float(tubes.outer_diameter[0])
         limit = tube_radius if cross_section_radius is None else cross_section_radius
         if not (limit > 0):
             raise ValueError(f"cross_section_radius = {limit!r}: must be positive")
-        for i, route in enumerate(routes):
-            check_route(route, float(ends_np[i]), limit, name=f"routes[{i}]")
-        self.routes = routes
-        self.ends = jnp.minimum(ends, length)
-        self.cross_section_radius = jnp.asarray(limit, dtype)
-        self.early = tuple(early)
+        self.routes, self.ends, self.early = tendon_layout(
+            routes, ends, float(length), limit, owner="ConcentricTendonRobot",
+            carrier="a tendon-actuated tube", span=("on tube 1, in ", " along it from its base"))
+        self.cross_section_radius = jnp.asarray(limit, jnp.result_type(float))
 
     # --- structure -----------------------------------------------------------------------
 
@@ -266,7 +233,7 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
         tension whose termination moment alone bends tube 1 through one radian over
         its length, $E_1I_1 / (L_1 \\max_i \\|r_i(e_i)\\|)$: a scale for sampling,
         not a limit (pass explicit bounds where the hardware allows more)."""
-        lo, hi = self.actuation_spec.box()
+        lo, hi = spec_of(self).box()
         arms = route_samples(self.routes, self.ends)
         arm = jnp.max(jnp.sqrt(arms[0] ** 2 + arms[1] ** 2))
         top = self.bending_stiffness[0] / (self.lengths[0] * arm)

@@ -31,6 +31,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from .._core.actuation import ActuationSpec, ActuatorGroup
+from .._core.actuation import concrete as _concrete
 from .._core.problem import AbstractRobotModel, Segment
 from .._load import Load
 from ..lie import times_hat_rows
@@ -42,7 +43,6 @@ from .tendon_routes import (
     StraightRoute,
     TabulatedRoute,
     _angle_samples,
-    _concrete,
     route_samples,
     tendon_tangent,
 )
@@ -164,59 +164,27 @@ class TendonRobot(AbstractRobotModel):
     ):
         if not isinstance(backbone, Rod):
             raise TypeError(f"backbone must be a Rod, got {type(backbone).__name__}")
-        routes = tuple(routes)
-        if len(routes) == 0:
-            raise ValueError("a tendon robot needs at least one tendon route")
-        for i, route in enumerate(routes):
-            if not isinstance(route, AbstractRoute):
-                raise TypeError(
-                    f"routes[{i}] must be a tendon route (StraightRoute, HelicalRoute, "
-                    f"PolynomialAngleRoute, TabulatedRoute), got {type(route).__name__}"
-                )
         if tendon_model not in TENDON_MODELS:
             raise ValueError(
                 f"tendon_model must be one of {', '.join(TENDON_MODELS)}, got "
                 f"{tendon_model!r}"
             )
-        length = backbone.length
-        dtype = jnp.result_type(float)
-        if ends is None:
-            ends = jnp.full((len(routes),), length, dtype)
-        ends = jnp.asarray(ends, dtype)
-        if ends.shape != (len(routes),):
-            raise ValueError(
-                f"ends must have one entry per tendon ({len(routes)}), got shape "
-                f"{ends.shape}"
-            )
-        ends_np, length_np = _concrete(ends), _concrete(length)
-        if ends_np is None or length_np is None:
-            raise ValueError("TendonRobot must be built from concrete tendon ends")
-        length_f = float(length_np)
-        early = []
-        for i, end in enumerate(ends_np.tolist()):
-            if not (0.0 < end <= length_f * (1 + 1e-12)):
-                raise ValueError(
-                    f"ends[{i}] = {end!r}: a tendon must end in (0, {length_f}] m "
-                    "(the backbone length)"
-                )
-            if end < length_f * (1 - 1e-12):
-                early.append(i)
-        ends = jnp.minimum(ends, length)
         limit = None
         if cross_section_radius is not None:
             if not (cross_section_radius > 0):
                 raise ValueError(
                     f"cross_section_radius = {cross_section_radius!r}: must be positive"
                 )
-            limit = jnp.asarray(cross_section_radius, dtype)
-        for i, route in enumerate(routes):
-            check_route(route, float(ends_np[i]), cross_section_radius, name=f"routes[{i}]")
+            limit = jnp.asarray(cross_section_radius, jnp.result_type(float))
+        routes, ends, early = tendon_layout(
+            routes, ends, backbone.length, cross_section_radius, owner="TendonRobot",
+            carrier="a tendon robot", span=("in ", " (the backbone length)"))
         self.backbone = backbone
         self.routes = routes
         self.ends = ends
         self.cross_section_radius = limit
         self.tendon_model = tendon_model
-        self.early = tuple(early)
+        self.early = early
 
     # --- structure -----------------------------------------------------------------------
 
@@ -953,6 +921,50 @@ def _route_rows(routes, groups, s):
     ]
 
 
+def tendon_layout(routes, ends, length, cross_section_radius, *, owner, carrier, span):
+    """Validated tendons of a model: `(routes, ends, early)`, the routes as a tuple,
+    the ends (default: all at `length`) clipped to `length`, and the indices of the
+    tendons that end before it (structure, fixed at construction).
+
+    Refuses, naming the value: no routes, an entry that is not a route, ends of the
+    wrong shape or traced, an end outside $(0, \\text{length}]$, and routes that
+    [`check_route`][] refuses. `owner` (the class), `carrier` (what carries the tendons)
+    and `span` (the text before and after the interval) word the messages."""
+    routes = tuple(routes)
+    if len(routes) == 0:
+        raise ValueError(f"{carrier} needs at least one tendon route")
+    for i, route in enumerate(routes):
+        if not isinstance(route, AbstractRoute):
+            raise TypeError(
+                f"routes[{i}] must be a tendon route (StraightRoute, HelicalRoute, "
+                f"PolynomialAngleRoute, TabulatedRoute), got {type(route).__name__}"
+            )
+    dtype = jnp.result_type(float)
+    if ends is None:
+        ends = jnp.full((len(routes),), length, dtype)
+    ends = jnp.asarray(ends, dtype)
+    if ends.shape != (len(routes),):
+        raise ValueError(
+            f"ends must have one entry per tendon ({len(routes)}), got shape {ends.shape}"
+        )
+    ends_np, length_np = _concrete(ends), _concrete(length)
+    if ends_np is None or length_np is None:
+        raise ValueError(f"{owner} must be built from concrete tendon ends")
+    length_f = float(length_np)
+    early = []
+    for i, end in enumerate(ends_np.tolist()):
+        if not (0.0 < end <= length_f * (1 + 1e-12)):
+            raise ValueError(
+                f"ends[{i}] = {end!r}: a tendon must end {span[0]}(0, {length_f}] m"
+                f"{span[1]}"
+            )
+        if end < length_f * (1 - 1e-12):
+            early.append(i)
+    for i, route in enumerate(routes):
+        check_route(route, float(ends_np[i]), cross_section_radius, name=f"routes[{i}]")
+    return routes, jnp.minimum(ends, length), tuple(early)
+
+
 def check_route(
     route: AbstractRoute, end: float, cross_section_radius=None, *, name="route"
 ):
@@ -979,4 +991,5 @@ __all__ = [
     "TabulatedRoute",
     "TendonRobot",
     "check_route",
+    "tendon_layout",
 ]

@@ -12,18 +12,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from .._core.actuation import concrete as _concrete
 from .._custom_types import Vec3
 
 
 def _as_float(x) -> Array:
     return jnp.asarray(x, dtype=jnp.result_type(float))
-
-
-def _concrete(x):
-    """`x` as a NumPy array, or `None` while it is being traced."""
-    if isinstance(x, jax.core.Tracer):
-        return None
-    return np.asarray(x)
 
 
 def _planar(x, y):
