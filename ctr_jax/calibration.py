@@ -13,6 +13,7 @@ Measured-data files are CSV, one row per measured point (see [`load_experiments`
 
 import csv
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -23,6 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import optimistix as optx
+from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Bool, Float
 
 from ._core.integrate import AbstractIntegrator, batched_integrator, resolve_integrator
@@ -543,34 +546,13 @@ def synthetic_experiments(model, actuation, tip_force, arc_lengths, *, noise=0.0
     return eqx.tree_at(lambda d: d.points, data, points)
 
 
-def fit_least_squares(
-    model: AbstractRobotModel,
-    data: Experiments,
-    free: Sequence[FreeParameter],
-    *,
-    steps: int = 50,
-    tol: float = 1e-8,
-    damping: float = 1e-3,
-    integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
-    newton: Newton = DEFAULT_NEWTON,
-) -> CalibrationResult:
-    """Fit by Levenberg–Marquardt on the squared point errors: the residual Jacobian
-    (points × parameters) comes by forward-mode implicit differentiation through every
-    experiment's solution, so a handful of steps reach the noise floor. Same arguments
-    and result as [`fit`][] (whose loss history here is the mean squared-error sum);
-    it stops when a step improves the loss by less than `tol` relative.
-    """
-    from jax.flatten_util import ravel_pytree
-
-    if data.actuation.shape[1] != model.num_actuators:
-        raise ValueError(
-            f"the experiments have {data.actuation.shape[1]} actuation columns, the "
-            f"model has {model.num_actuators} actuators"
-        )
+def _residual_function(model, free, data, unravel, integrator, newton):
+    """The least-squares residuals as a function `(z, guesses) → (r, errors, converged,
+    unknowns)` of the flat optimisation variables (`unravel` makes them one array per
+    free parameter): every experiment's point errors (E, 3M) in m, over √E, zero where
+    a point is missing or its experiment's solve failed."""
     nominals = [p.where(model) for p in free]
-    z0, unravel = ravel_pytree([p.transform.initial(n) for p, n in zip(free, nominals)])
     loads = data.loads()
-    integrator = batched_integrator(resolve_integrator(model, integrator))
 
     def residuals(zf, guesses):
         m = _apply(model, free, unravel(zf), nominals)
@@ -586,66 +568,224 @@ def fit_least_squares(
 
         r, err, ok, unknowns = jax.vmap(one)(
             data.actuation, loads, guesses, data.arc_length, data.points, data.mask)
-        return r.reshape(-1) / jnp.sqrt(data.count), (err, ok, unknowns)
+        return r / jnp.sqrt(data.count), err, ok, unknowns
 
-    @jax.jit
-    def linearise(zf, guesses):
-        r, aux = residuals(zf, guesses)
-        J = jax.jacfwd(lambda zz: residuals(zz, guesses)[0])(zf)
-        return r, J, aux
+    return residuals
 
-    evaluate = jax.jit(residuals)
+
+class _CountingTrustRegion(optx.AbstractSearch):
+    """optimistix's trust-region update of the Levenberg–Marquardt damping, which also
+    counts the trial points whose loss is not finite (some solve failed there; the
+    comparison with the last accepted loss then rejects the step)."""
+
+    inner: optx.ClassicalTrustRegion = optx.ClassicalTrustRegion()
+
+    def init(self, y, f_info_struct):
+        return self.inner.init(y, f_info_struct), jnp.array(0)
+
+    def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
+        inner, failed = state
+        step_size, accept, result, inner = self.inner.step(
+            first_step, y, y_eval, f_info, f_eval_info, inner)
+        failed = failed + (~jnp.isfinite(f_eval_info.as_min())).astype(failed.dtype)
+        return step_size, accept, result, (inner, failed)
+
+
+@eqx.filter_jit
+def _levenberg_marquardt(model, data, free, z0, guesses, include, guard, scale, max_steps,
+                         tol, min_step_size, *, steps, integrator, newton, jacobian="matrix"):
+    """Up to `max_steps` steps of `optimistix.LevenbergMarquardt` in the variables
+    w = scale · z, from z0. Each step solves every experiment once, warm-started from
+    the last accepted point's solutions. Only the experiments in `include` enter the
+    residual; one in `guard` whose solve fails makes the residual NaN, so that the step
+    is rejected (the others' residuals alone would look better than they are).
+    Parameters with a zero scale keep z0.
+
+    `jacobian="linearize"` leaves the linearisation of the residuals to optimistix
+    (`jax.linearize`; for benchmarks/calibration.py), the default hands it the Jacobian
+    as a matrix.
+
+    Returns (z, guesses, steps taken, loss history per accepted step (NaN-padded),
+    failed trial steps, (errors, converged) at the last accepted point, the Jacobian
+    dr/dz there)."""
+    z0f, unravel = ravel_pytree(z0)
+    residuals = _residual_function(model, free, data, unravel, integrator, newton)
+    sensitive = scale > 0
+    safe_scale = jnp.where(sensitive, scale, 1.0)
+
+    def base(w, guesses):
+        zf = jnp.where(sensitive, w / safe_scale, z0f)
+        r, err, ok, unknowns = residuals(zf, guesses)
+        r = jnp.where(include.reshape(-1, 1), r, 0.0).reshape(-1)
+        r = jnp.where(jnp.any(guard & ~ok), jnp.nan, r)
+        return r, err, ok.astype(r.dtype), unknowns
+
+    # The Jacobian as a matrix, by one batched forward-mode pass (implicit
+    # differentiation through every solve), behind the linear map that optimistix
+    # takes from `jax.linearize`. With optimistix's own linearisation of the solves
+    # (its linear solve and trust-region test then re-run the linearised solves) the
+    # fit compiled in 63 s instead of 37 s and ran in 0.51 s instead of 0.24 s (the
+    # 40-experiment concentric-tube problem of benchmarks/calibration.py, 2 CPU cores;
+    # 31 s instead of 14 s to compile the test-suite rod).
+    @jax.custom_jvp
+    def linearised(w, guesses):
+        return base(w, guesses)
+
+    @linearised.defjvp
+    def _(primals, tangents):
+        w, guesses = primals
+
+        def push(t):
+            out, t_out = jax.jvp(lambda v: base(v, guesses), (w,), (t,))
+            return out, t_out[0]
+
+        out, jac_t = jax.vmap(push, out_axes=(None, 0))(jnp.eye(w.shape[0], dtype=w.dtype))
+        return out, (tangents[0] @ jac_t, *(jnp.zeros_like(o) for o in out[1:]))
+
+    def fn(w, guesses):
+        r, err, ok, unknowns = (linearised if jacobian == "matrix" else base)(w, guesses)
+        return r, (err, ok > 0.5, unknowns)
+
+    # The loss decides termination (`tol`), so optimistix's own test is off.
+    solver = optx.LevenbergMarquardt(rtol=0.0, atol=0.0)
+    solver = eqx.tree_at(lambda s: s.search, solver, _CountingTrustRegion())
+    options, tags = {}, frozenset()
+    w0 = z0f * safe_scale
+    f_struct, aux_struct = jax.eval_shape(fn, w0, guesses)
+    state = solver.init(fn, w0, guesses, options, f_struct, aux_struct, tags)
+    dynamic, static = eqx.partition(state, eqx.is_array)
+    history = jnp.full(steps + 1, jnp.nan, w0.dtype)  # z0, then accepted steps
+
+    def cond(carry):
+        _, _, _, k, _, done = carry
+        return (k < max_steps) & ~done
+
+    def body(carry):
+        w, dynamic, guesses, k, history, _ = carry
+        state = eqx.combine(static, dynamic)
+        w, state, _ = solver.step(fn, w, guesses, options, state, tags)
+        _, ok, unknowns = state.aux
+        guesses = jnp.where(ok[:, None], unknowns, guesses)
+        cost = jnp.sum(state.f_info.residual**2)
+        n = state.num_accepted_steps
+        previous = history[jnp.maximum(n - 2, 0)]
+        history = history.at[n - 1].set(cost)
+        accepted = state.num_steps_since_acceptance == 0
+        done = ((accepted & (n > 1) & (previous - cost <= tol * cost)) | (cost == 0)
+                | (state.search_state[0].step_size < min_step_size)
+                | (state.result != optx.RESULTS.successful))
+        return w, eqx.partition(state, eqx.is_array)[0], guesses, k + 1, history, done
+
+    carry = (w0, dynamic, guesses, jnp.array(0), history, jnp.array(False))
+    w, dynamic, guesses, k, history, _ = jax.lax.while_loop(cond, body, carry)
+    state = eqx.combine(static, dynamic)
+    jac = jax.vmap(state.f_info.jac.mv, out_axes=1)(jnp.eye(w.shape[0], dtype=w.dtype))
+    zf = jnp.where(sensitive, w / safe_scale, z0f)
+    err, ok, _ = state.aux
+    return (unravel(zf), guesses, k, history, state.search_state[1], (err, ok),
+            jac * safe_scale[None, :])
+
+
+def fit_least_squares(
+    model: AbstractRobotModel,
+    data: Experiments,
+    free: Sequence[FreeParameter],
+    *,
+    steps: int = 50,
+    tol: float = 1e-8,
+    damping: float = 1e-3,
+    integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
+    newton: Newton = DEFAULT_NEWTON,
+) -> CalibrationResult:
+    """Fit by Levenberg–Marquardt on the squared point errors, with
+    `optimistix.LevenbergMarquardt`: the residual Jacobian (points × parameters)
+    comes by forward-mode implicit differentiation through every experiment's
+    solution, so a handful of steps reach the noise floor. Same arguments and result
+    as [`fit`][] (whose loss history here is the squared-error sum over E, one entry
+    per accepted step).
+
+    **Arguments** besides those of [`fit`][]:
+
+    - `steps`: at most this many steps (each solves every experiment once and
+      differentiates the solutions; a rejected step counts too).
+    - `tol`: stop when an accepted step improves the loss by less than `tol` relative.
+    - `damping`: the starting Levenberg–Marquardt damping, relative to Marquardt's
+      scaling $\\operatorname{diag}(J^\\top J)$ at the starting values (the variables are
+      scaled once by the column norms of that Jacobian, so that optimistix's damping
+      $\\lambda I$ is this scaling). optimistix's trust-region update adapts it from
+      there (÷3.5 after a step that did as well as its linear model predicted, ×4
+      after a rejected one); the fit also stops when the damping exceeds $10^{12}$.
+
+    A trial step at which a solve fails is rejected (counted in `failed_steps`), never
+    taken with that experiment missing from the loss. Experiments whose solve fails at
+    the starting values are left out of the fit (see `converged_before`). Parameters
+    the data does not depend on at the start (zero Jacobian columns) keep their values
+    and are named in `insensitive`. `solves` counts the batches of E solves: two at
+    the start (unscaled, then scaled variables) and one per step. The programs are
+    compiled once per model structure, free parameters and data shape, so repeated
+    fits with the same `free` list reuse them.
+    """
+    return _fit_least_squares(model, data, free, steps=steps, tol=tol, damping=damping,
+                              integrator=integrator, newton=newton)
+
+
+def _fit_least_squares(model, data, free, *, steps, tol, damping, integrator, newton,
+                       jacobian="matrix", guard=True):
+    """[`fit_least_squares`][], with the variants that benchmarks/calibration.py
+    compares: `jacobian="linearize"` (see `_levenberg_marquardt`) and `guard=False`
+    (a failed solve leaves its experiment out of the trial's loss instead of rejecting
+    the step)."""
+    if data.actuation.shape[1] != model.num_actuators:
+        raise ValueError(
+            f"the experiments have {data.actuation.shape[1]} actuation columns, the "
+            f"model has {model.num_actuators} actuators"
+        )
+    if not free:
+        raise ValueError("no free parameters given")
+    free = tuple(free)
+    nominals = [p.where(model) for p in free]
+    z0 = [p.transform.initial(n) for p, n in zip(free, nominals)]
+    integrator = batched_integrator(resolve_integrator(model, integrator))
+    run = functools.partial(_levenberg_marquardt, steps=steps, integrator=integrator,
+                            newton=newton, jacobian=jacobian)
+    tol = jnp.asarray(tol, float)
     start = time.perf_counter()
-    guesses = jax.vmap(model.initial_guess)(data.actuation, loads)
-    r, J, (err0, ok0, unknowns) = linearise(z0, guesses)
-    guesses = jnp.where(ok0[:, None], unknowns, guesses)
-    insensitive = tuple(
-        p.name
-        for p, g in zip(free, unravel(jnp.max(jnp.abs(J), axis=0)))
-        if float(jnp.max(g)) == 0.0
-    )
-    zf, lam, cost = z0, damping, float(r @ r)
-    history, failed, solves = [cost], int(not bool(jnp.all(ok0))), data.count
-    for _ in range(steps):
-        JTJ, g = J.T @ J, J.T @ r
-        scale = jnp.maximum(jnp.diagonal(JTJ), 1e-30)
-        # Parameters without influence keep their values: their rows are zero.
-        step = -jnp.linalg.solve(JTJ + lam * jnp.diag(scale), g)
-        step = jnp.where(jnp.diagonal(JTJ) > 0, step, 0.0)
-        r_try, (_, ok_try, unk_try) = evaluate(zf + step, guesses)
-        solves += data.count
-        cost_try = float(r_try @ r_try)
-        if bool(jnp.all(ok_try)) and cost_try < cost:
-            zf, lam = zf + step, lam / 3.0
-            guesses = jnp.where(ok_try[:, None], unk_try, guesses)
-            improvement = cost - cost_try
-            r, J, _ = linearise(zf, guesses)
-            solves += data.count
-            cost = float(r @ r)
-            history.append(cost)
-            if improvement <= tol * max(cost, 1e-300) or cost == 0.0:
-                break
-        else:
-            failed += int(not bool(jnp.all(ok_try)))
-            lam *= 4.0
-            if lam > 1e12:
-                break
-    _, (err1, ok1, _) = evaluate(zf, guesses)
-    fitted = _apply(model, free, unravel(zf), nominals)
+    guesses = jax.vmap(model.initial_guess)(data.actuation, data.loads())
+    n = sum(int(np.size(zi)) for zi in z0)
+    every = jnp.ones(data.count, bool)
+    # One step at the start (always accepted): the solutions there, which experiments
+    # converge, and the Jacobian for the scaling. The fit proper then starts with the
+    # same point again in the scaled variables (its first step) and takes up to
+    # `steps` more.
+    _, guesses, _, _, _, (err0, ok0), jac0 = run(
+        model, data, free, z0, guesses, every, ~every, jnp.ones(n), jnp.asarray(1), tol,
+        jnp.asarray(0.0))
+    columns = jnp.sqrt(jnp.sum(jac0**2, axis=0))
+    _, unravel = ravel_pytree(z0)
+    insensitive = tuple(p.name for p, c in zip(free, unravel(columns))
+                        if float(jnp.max(c)) == 0.0)
+    z, guesses, taken, history, failed, (err1, ok1), _ = run(
+        model, data, free, z0, guesses, ok0, ok0 if guard else ~every,
+        math.sqrt(damping) * columns, jnp.asarray(steps + 1), tol,
+        jnp.asarray(damping * 1e-12))
+    history = np.asarray(history)
+    jax.block_until_ready(z)
+    wall = time.perf_counter() - start
+    fitted = _apply(model, free, z, nominals)
     return CalibrationResult(
         model=fitted,
         values={p.name: _numpy(p.where(fitted)) for p in free},
         nominal={p.name: _numpy(n) for p, n in zip(free, nominals)},
-        loss_history=np.asarray(history),
+        loss_history=history[np.isfinite(history)],
         errors_before=np.asarray(err0),
         errors_after=np.asarray(err1),
         converged_before=np.asarray(ok0),
         converged_after=np.asarray(ok1),
-        failed_steps=failed,
+        failed_steps=int(not bool(jnp.all(ok0))) + int(failed),
         insensitive=insensitive,
-        solves=solves,
-        wall_time=time.perf_counter() - start,
-        variables=list(unravel(zf)),
+        solves=(1 + int(taken)) * data.count,
+        wall_time=wall,
+        variables=list(z),
     )
 
 

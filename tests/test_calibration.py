@@ -41,6 +41,57 @@ def test_noise_free_data_recovers_the_true_parameters(data):
     assert res.insensitive == ("shear",)
     assert np.array_equal(res.values["shear"], np.asarray(NOMINAL.shear_extension_stiffness))
     assert res.converged_after.all()
+    assert np.all(np.diff(res.loss_history) <= 0), "only accepted steps are recorded"
+    # A second fit with the same free parameters runs the programs compiled by the first.
+    compiled = []
+
+    def listener(event, duration, **_):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiled.append(duration)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        again = cal.fit_least_squares(NOMINAL, data, free)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert compiled == [] and again.solves == res.solves
+    assert np.array_equal(again.values["stiffness"], res.values["stiffness"])
+
+
+def test_noise_free_base_rotation_and_shared_modulus_are_recovered():
+    rotation = cj.lie.euler_xyz(jnp.array([0.02, -0.03, 0.01]))
+    true = eqx.tree_at(
+        lambda m: (m.bending_torsion_stiffness, m.shear_extension_stiffness, m.base_rotation),
+        NOMINAL, (1.2 * NOMINAL.bending_torsion_stiffness,
+                  1.2 * NOMINAL.shear_extension_stiffness, rotation))
+    data = cal.synthetic_experiments(true, np.zeros((4, 0)), FORCES, ARCS)
+    free = [
+        cal.FreeParameter(
+            "E", lambda m: (m.bending_torsion_stiffness, m.shear_extension_stiffness),
+            cal.SharedScale()),
+        cal.FreeParameter("base_rotation", lambda m: m.base_rotation, cal.RotationOffset()),
+    ]
+    res = cal.fit_least_squares(NOMINAL, data, free)
+    assert np.allclose(res.values["E"][0], true.bending_torsion_stiffness, rtol=1e-8)
+    assert np.allclose(res.values["E"][1], true.shear_extension_stiffness, rtol=1e-8)
+    assert np.allclose(res.values["base_rotation"], rotation, rtol=0, atol=1e-9)
+    assert res.errors_after.max() < 1e-9 and res.failed_steps == 0
+
+
+def test_a_trial_step_at_which_a_solve_fails_is_rejected():
+    # A robot 2.5 times softer than the nominal one under heavier loads, and a shooting
+    # Newton without continuation: the first, nearly Gauss-Newton steps land where some
+    # solves fail. Such steps are rejected (not taken with those experiments missing
+    # from the loss, which would look like progress); the fit still finds the truth.
+    soft = eqx.tree_at(lambda m: m.bending_torsion_stiffness, NOMINAL,
+                       NOMINAL.bending_torsion_stiffness * jnp.array([0.4, 0.4, 0.5]))
+    forces = 1.5 * np.concatenate([FORCES, [[0.06, 0.04, 0.0], [-0.05, -0.05, 0.02]]])
+    data = cal.synthetic_experiments(soft, np.zeros((6, 0)), forces, np.tile(ARCS[0], (6, 1)))
+    newton = cj.Newton(max_steps=6, continuation=False)
+    res = cal.fit_least_squares(NOMINAL, data, FREE[:1], newton=newton)
+    assert res.converged_before.all() and res.failed_steps >= 1
+    assert res.converged_after.all()
+    assert np.allclose(res.values["stiffness"], soft.bending_torsion_stiffness, rtol=1e-8)
 
 
 def test_loss_gradient_matches_finite_differences(data):
