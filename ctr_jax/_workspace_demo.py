@@ -34,6 +34,10 @@ class TipMomentRod(AbstractRobotModel):
         return self.rod.num_states
 
     @property
+    def state_layout(self):
+        return self.rod.state_layout
+
+    @property
     def num_unknowns(self):
         return self.rod.num_unknowns
 

@@ -240,8 +240,9 @@ def _variants():
                                 straight_length=0.5, curved_length=0.1, precurvature=p,
                                 youngs_modulus=60e9, shear_modulus=23.1e9)
              for p in (pre, tab)]
-    general = ctr_jax.concentric_tube_robot([tubes[0], ROBOT.tubes[1], ROBOT.tubes[2]])
-    two = ctr_jax.concentric_tube_robot([tubes[1], ROBOT.tubes[1]])
+    from_tubes = ctr_jax.LoadedConcentricTubeRobot.from_tubes
+    general = from_tubes([tubes[0], ROBOT.tubes[1], ROBOT.tubes[2]])
+    two = from_tubes([tubes[1], ROBOT.tubes[1]])
     heavy = Load(tip_force=(0.2, -0.1, 0.05), tip_moment=(0.0, 0.01, 0.002),
                  distributed_force=(0.0, 0.3, -0.2), distributed_moment=(0.01, 0.0, 0.02))
     point = Load(tip_force=(0.0, 0.05, 0.0), distributed_force=(0.0, 0.0, -0.2),

@@ -65,6 +65,29 @@ def free_solution():
     return sol
 
 
+def test_one_constructor_per_family():
+    """`from_tubes` builds the same models as the robot files' by-name `make_robot`;
+    the old top-level factory still works, with a deprecation warning."""
+    import ctr_jax
+
+    same = lambda a, b: bool(eqx.tree_equal(a, b))  # noqa: E731
+    assert same(ctr_jax.LoadedConcentricTubeRobot.from_tubes(TUBES), LOADED)
+    assert same(ctr_jax.ConcentricTubeRobot.from_tubes(TUBES), FREE)
+    for torsion, name in (("transmissional", "transmissional_torsion"),
+                          ("none", "bending_only")):
+        built = ctr_jax.ConcentricTubeRobot.from_tubes(TUBES, torsion_model=torsion)
+        assert built.torsion_model == torsion
+        assert same(built, make_robot(TUBES, model=name))
+    with pytest.raises(ValueError, match="torsion_model = 'partial'"):
+        ctr_jax.ConcentricTubeRobot.from_tubes(TUBES, torsion_model="partial")
+    moved = ctr_jax.LoadedConcentricTubeRobot.from_tubes(
+        TUBES, base_position=(0.0, 0.0, 0.1))
+    assert np.array_equal(moved.base_position, [0.0, 0.0, 0.1])
+    with pytest.warns(DeprecationWarning, match="from_tubes"):
+        old = ctr_jax.concentric_tube_robot(TUBES)
+    assert same(old, LOADED)
+
+
 def test_robot_files_parse():
     m = load_robot(ROBOTS / "table5_1.toml")
     assert isinstance(m, LoadedConcentricTubeRobot) and m.num_tubes == 3

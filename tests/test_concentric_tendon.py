@@ -19,13 +19,13 @@ from ctr_jax import (
     FixedStep,
     HelicalRoute,
     Load,
+    LoadedConcentricTubeRobot,
     Propagation,
     RobotFileError,
     Rod,
     StraightRoute,
     TendonRobot,
     Tube,
-    concentric_tube_robot,
     jacobians,
     load_robot,
     solve,
@@ -58,7 +58,7 @@ def test_one_tube_is_the_point_moment_tendon_robot():
     routes = [StraightRoute([0.8e-3, 0.0]), StraightRoute([0.0, 0.8e-3]),
               HelicalRoute(0.8e-3, 3.0, 0.3)]
     ends = [LS + LC, 0.12, LS + LC]
-    hybrid = ConcentricTendonRobot(concentric_tube_robot([_tube()]), routes, ends)
+    hybrid = ConcentricTendonRobot.from_tubes([_tube()], routes, ends)
     assert hybrid.num_actuators == 5 and hybrid.early == (1,)
     tau = jnp.array([1.0, 0.5, 0.7])
     a = solve(hybrid, jnp.concatenate([jnp.array([0.3, 0.0]), tau]), integrator=FINE,
@@ -76,7 +76,7 @@ def test_translated_tube_carries_its_tendons():
     routes = [StraightRoute([0.0, 0.8e-3]), StraightRoute([0.0, -0.8e-3])]
     ends = [LS + LC, 0.12]
     beta = -0.03
-    hybrid = ConcentricTendonRobot(concentric_tube_robot([_tube()]), routes, ends)
+    hybrid = ConcentricTendonRobot.from_tubes([_tube()], routes, ends)
     tau = jnp.array([1.0, 1.5])
     a = solve(hybrid, jnp.concatenate([jnp.array([0.3, beta]), tau]), integrator=FINE,
               throw=True)
@@ -128,7 +128,7 @@ def test_jacobian_by_propagation_matches_finite_differences():
     outer = Tube.from_material(outer_diameter=3.0e-3, inner_diameter=2.2e-3,
                                straight_length=0.08, curved_length=0.06,
                                youngs_modulus=E, shear_modulus=G, curvature=6.0)
-    tubes = concentric_tube_robot([_tube(), outer])
+    tubes = LoadedConcentricTubeRobot.from_tubes([_tube(), outer])
     model = ConcentricTendonRobot(tubes, [StraightRoute([0.8e-3, 0.0]),
                                           StraightRoute([0.0, -0.8e-3])], [LS + LC, 0.15])
     q = jnp.array([0.4, -0.3, -0.02, -0.005, 0.8, 0.5])

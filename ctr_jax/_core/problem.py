@@ -19,6 +19,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .._custom_types import Actuation, Mat3, State, Unknowns, Vec3
 from .._load import Load
 from .actuation import ActuationSpec, ActuatorGroup, concrete, numpy_if_concrete, spec_of
+from .state import StateLayout
 
 
 class Segment(NamedTuple):
@@ -96,9 +97,9 @@ class Events(eqx.Module):
 class AbstractRobotModel(eqx.Module):
     """A continuum-robot model as a shooting problem.
 
-    Subclasses declare the state layout, the right-hand side, the proximal and distal
-    boundary conditions and the segment breakpoints. The generic core
-    ([`ctr_jax.solve`][]) integrates, shoots, and differentiates any subclass.
+    Subclasses declare the state (its size and its named blocks), the right-hand side,
+    the proximal and distal boundary conditions and the segment breakpoints. The generic
+    core ([`ctr_jax.solve`][]) integrates, shoots, and differentiates any subclass.
 
     Physical parameters are array fields (differentiable, batchable); counts and
     choices are static fields.
@@ -115,6 +116,14 @@ class AbstractRobotModel(eqx.Module):
     @abc.abstractmethod
     def num_states(self) -> int:
         """Length of the flat state vector $y$ (pose included)."""
+
+    @property
+    def state_layout(self) -> StateLayout:
+        """The named blocks of $y$ at static offsets ([`StateLayout`][]), with
+        `state_layout.size == num_states`: how the model, its outputs and a model
+        composed on it (`state_layout.extended(...)`) read the state. Default: one block
+        `state` of `num_states` entries (a state without names)."""
+        return StateLayout(state=self.num_states)
 
     @property
     @abc.abstractmethod

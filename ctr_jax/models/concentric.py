@@ -33,7 +33,9 @@ tube, which runs the whole length of the robot.
 """
 
 import abc
+import functools
 import math
+import warnings
 from typing import ClassVar, Literal, NamedTuple
 
 import equinox as eqx
@@ -44,6 +46,7 @@ from jaxtyping import Array, Bool, Float
 
 from .._core.actuation import ActuationSpec, ActuatorGroup, Rule, numpy_if_concrete
 from .._core.problem import AbstractRobotModel, Segment
+from .._core.state import StateLayout
 from .._load import Load
 from ..lie import rot_z, rotation_tangents, times_hat, times_hat_rows, transpose_times
 from .concentric_tubes import (
@@ -66,6 +69,26 @@ LOADED_STEPS_PER_RADIAN = 10.5
 `AbstractConcentricTubeRobot.default_integrator`)."""
 FREE_SPACE_STEPS_PER_RADIAN = 8.0
 """The same for the free-space model."""
+
+
+@functools.cache
+def free_space_state(num_tubes: int) -> StateLayout:
+    """The free-space model's state (11 + 4n): position, Bishop frame, the cosine and
+    sine of each tube's angle $\\psi_i$, each tube's twist $\\tau_i$, the exposed
+    lengths of tubes 2…n (see [`ConcentricTubeRobot`][])."""
+    n = num_tubes
+    return StateLayout(p=3, R=9, cos=n, sin=n, tau=n, exposed=n - 1)
+
+
+@functools.cache
+def loaded_state(num_tubes: int) -> StateLayout:
+    """The loaded model's state (16 + 4n): position, tube 1's material frame, internal
+    force, the bending part of the moment $m^b_{xy}$ (or of the curvature $u_{1,xy}$ in
+    the curvature form), each tube's twist $\\tau_i$, the cosine and sine of its angle
+    $\\theta_i$ relative to tube 1, the exposed lengths of tubes 2…n (see
+    [`LoadedConcentricTubeRobot`][])."""
+    n = num_tubes
+    return StateLayout(p=3, R=9, n=3, bending=2, tau=n, cos=n, sin=n, exposed=n - 1)
 
 
 class _Section(NamedTuple):
@@ -400,7 +423,7 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         exposed-length states, which grow with $s$ while a tube is present and then
         freeze)."""
         s = solution.s
-        exposed = solution.states[:, self._exposed_slice()]
+        exposed = self.state_layout.get(solution.states, "exposed")
         cols = [jnp.ones_like(s, dtype=bool)]
         cols += [exposed[:, i] >= s - 1e-12 for i in range(self.num_tubes - 1)]
         return jnp.stack(cols, axis=1)
@@ -417,14 +440,15 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
             layers.append((f"tube {i + 1}", pi))
         return layers
 
-    @abc.abstractmethod
-    def _torsion_slice(self) -> slice: ...
+    @property
+    def num_states(self) -> int:
+        return self.state_layout.size
 
+    @property
     @abc.abstractmethod
-    def _angle_slice(self) -> slice: ...
-
-    def _exposed_slice(self) -> slice:
-        return slice(self.num_states - (self.num_tubes - 1), self.num_states)
+    def state_layout(self) -> StateLayout:
+        """Both models' states have the blocks `p`, `R`, `tau` (twists), `cos`, `sin`
+        (of the tube angles) and `exposed` (lengths of tubes 2…n)."""
 
     def _exposed_rates(self, sec):
         """d/ds of the exposed lengths of tubes 2…n: 1 where present."""
@@ -444,13 +468,12 @@ class AbstractConcentricTubeRobot(AbstractRobotModel):
         """Each tube's angle about the backbone tangent at the nodes (rad, in
         $(-\\pi, \\pi]$): $\\psi_i$ relative to the Bishop frame in the free-space model,
         $\\theta_i$ relative to tube 1 in the loaded model."""
-        n = self.num_tubes
-        cs = solution.states[:, self._angle_slice()]
-        return jnp.arctan2(cs[:, n:], cs[:, :n])
+        layout, states = self.state_layout, solution.states
+        return jnp.arctan2(layout.get(states, "sin"), layout.get(states, "cos"))
 
     def torsion(self, solution) -> Float[Array, "nodes tubes"]:
         """Elastic twist $\\tau_i = u_{iz} - u^*_{iz}$ of every tube at the nodes (1/m)."""
-        return solution.states[:, self._torsion_slice()]
+        return self.state_layout.get(solution.states, "tau")
 
     def _fields(self):
         return (
@@ -588,28 +611,48 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
                 "transmissional, none"
             )
 
+    @classmethod
+    def from_tubes(
+        cls,
+        tubes,
+        *,
+        torsion_model: str = "full",
+        base_position=(0.0, 0.0, 0.0),
+        base_rotation=None,
+    ) -> "ConcentricTubeRobot":
+        """The free-space model of `tubes` (a sequence of [`Tube`][], innermost
+        first), its integrator steps set by the precurvature (see
+        `default_integrator`).
+
+        - `torsion_model`: `"full"`, `"transmissional"` or `"none"` (see above).
+        - `base_position`, `base_rotation`: pose of the $s = 0$ frame.
+        """
+        names = {"full": "free_space", "transmissional": "transmissional_torsion",
+                 "none": "bending_only"}
+        if torsion_model not in names:
+            raise ValueError(
+                f"torsion_model = {torsion_model!r}: must be one of {', '.join(names)}"
+            )
+        return make_robot(tubes, model=names[torsion_model], base_position=base_position,
+                          base_rotation=base_rotation)
+
     @property
-    def num_states(self) -> int:
-        return 11 + 4 * self.num_tubes
+    def state_layout(self) -> StateLayout:
+        """[`free_space_state`][]: $[p, R_B, \\cos\\psi, \\sin\\psi, \\tau, e]$."""
+        return free_space_state(self.num_tubes)
 
     @property
     def num_unknowns(self) -> int:
         return self.num_tubes
-
-    def _angle_slice(self):
-        return slice(12, 12 + 2 * self.num_tubes)
-
-    def _torsion_slice(self):
-        return slice(12 + 2 * self.num_tubes, 12 + 3 * self.num_tubes)
 
     def initial_state(self, unknowns, q, load):
         alpha, beta = self.split_actuation(q)
         tau0 = unknowns
         psi0 = alpha if self.torsion_model == "none" else alpha - beta * tau0
         exposed = jnp.zeros(self.num_tubes - 1, psi0.dtype)
-        return jnp.concatenate(
-            [self.base_position, self.base_rotation.reshape(9), jnp.cos(psi0),
-             jnp.sin(psi0), tau0, exposed]
+        return self.state_layout.pack(
+            p=self.base_position, R=self.base_rotation.reshape(9), cos=jnp.cos(psi0),
+            sin=jnp.sin(psi0), tau=tau0, exposed=exposed,
         )
 
     @property
@@ -617,10 +660,9 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
         return True
 
     def vector_field(self, s, y, q, load, segment: Segment):
-        n = self.num_tubes
-        R = y[3:12].reshape(3, 3)
-        c, sn = y[12 : 12 + n], y[12 + n : 12 + 2 * n]
-        tau = y[12 + 2 * n : 12 + 3 * n]
+        layout = self.state_layout
+        R = layout.get(y, "R", shape=(3, 3))
+        c, sn, tau = layout.get(y, "cos"), layout.get(y, "sin"), layout.get(y, "tau")
         sec = self._section(q, s, segment.midpoint)
         ax, ay, EI_sum = _bending_sum(sec.EI, sec.ux, sec.uy, c, sn)
         ubx, uby = ax / EI_sum, ay / EI_sum
@@ -636,9 +678,8 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
             dpsi = uz + jnp.zeros_like(tau)
         dpsi = jnp.where(sec.present, dpsi, 0.0)
         dR = times_hat(R, ubx, uby, None)
-        return jnp.concatenate(
-            [R[:, 2], dR, -sn * dpsi, c * dpsi, dtau, self._exposed_rates(sec)]
-        )
+        return layout.pack(p=R[:, 2], R=dR, cos=-sn * dpsi, sin=c * dpsi, tau=dtau,
+                           exposed=self._exposed_rates(sec))
 
     def vector_field_rows(self, s, y, data: SegmentData):
         """`vector_field` on the entries of the state (`y` a list of rows of one shape,
@@ -646,10 +687,10 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
         `ctr_jax._core.integrate.integrate_batch`), the sums over tubes written out.
         The same equations in another layout (`tests/test_batch.py` pins the two
         equal): per sample, the tube-vectorised form compiles in half the time."""
-        n = self.num_tubes
+        n, layout = self.num_tubes, self.state_layout
         sec = data.section
-        R = y[3:12]
-        c, sn, tau = y[12 : 12 + n], y[12 + n : 12 + 2 * n], y[12 + 2 * n : 12 + 3 * n]
+        R = layout.get(y, "R")
+        c, sn, tau = layout.get(y, "cos"), layout.get(y, "sin"), layout.get(y, "tau")
         ux, uy, uz = self._u_star_rows(s, data)
         ax, ay, _ = _bending_sum(sec.EI, ux, uy, c, sn)
         ubx, uby = ax * data.bending_inverse, ay * data.bending_inverse
@@ -676,23 +717,25 @@ class ConcentricTubeRobot(AbstractConcentricTubeRobot):
                 *exposed]
 
     def residual(self, y_end, q, load):
-        return self.torsional_stiffness * y_end[self._torsion_slice()]
+        return self.torsional_stiffness * self.state_layout.get(y_end, "tau")
 
     def stability_coordinates(self, s, states, tangents, q, load):
         """$\\delta\\psi_i$ (dual to the torsional moments $G_iJ_i\\tau_i$; a tube's angle
         stays constant beyond its end)."""
         del s, q, load
-        n = self.num_tubes
-        c, sn = states[:, 12 : 12 + n, None], states[:, 12 + n : 12 + 2 * n, None]
-        dc, ds = tangents[:, 12 : 12 + n, :], tangents[:, 12 + n : 12 + 2 * n, :]
+        layout = self.state_layout
+        c, sn = layout.get(states, "cos")[..., None], layout.get(states, "sin")[..., None]
+        dc, ds = tangents[:, layout.slice("cos"), :], tangents[:, layout.slice("sin"), :]
         return c * ds - sn * dc
 
     def residual_scale(self, q, load):
         return jnp.full(self.num_tubes, self.moment_scale())
 
     def pose(self, y):
-        R_B = y[3:12].reshape(3, 3)
-        return y[:3], R_B @ rot_z(y[12], y[12 + self.num_tubes])
+        layout = self.state_layout
+        R_B, p = layout.get(y, "R", shape=(3, 3)), layout.get(y, "p")
+        # Tube 1's angle: the first entries of the cosines and sines.
+        return p, R_B @ rot_z(y[layout.offset("cos")], y[layout.offset("sin")])
 
     def with_torsion_model(self, torsion_model: TorsionModel) -> "ConcentricTubeRobot":
         """The same robot under another torsion model of 3.3."""
@@ -745,26 +788,35 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
                 f"formulation = {self.formulation!r}: must be 'moment' or 'curvature'"
             )
 
+    @classmethod
+    def from_tubes(
+        cls, tubes, *, base_position=(0.0, 0.0, 0.0), base_rotation=None
+    ) -> "LoadedConcentricTubeRobot":
+        """The loaded model of `tubes` (a sequence of [`Tube`][], innermost first),
+        its integrator steps set by the precurvature (see `default_integrator`).
+
+        - `base_position`, `base_rotation`: pose of the $s = 0$ frame.
+        """
+        return make_robot(tubes, model="loaded", base_position=base_position,
+                          base_rotation=base_rotation)
+
     def num_point_loads(self, load):
         return load.num_point_loads
 
     @property
-    def num_states(self) -> int:
-        return 16 + 4 * self.num_tubes
+    def state_layout(self) -> StateLayout:
+        """[`loaded_state`][]: $[p, R_1, n, m^b_{xy}, \\tau, \\cos\\theta, \\sin\\theta,
+        e]$ (the block `bending`: $m^b_{xy}$, or $u_{1,xy}$ in the curvature form)."""
+        return loaded_state(self.num_tubes)
 
     @property
     def num_unknowns(self) -> int:
         return self.num_tubes + 2
 
-    def _torsion_slice(self):
-        return slice(17, 17 + self.num_tubes)
-
-    def _angle_slice(self):
-        return slice(17 + self.num_tubes, 17 + 3 * self.num_tubes)
-
     def _cos_sin(self, y):
-        n = self.num_tubes
-        return y[17 + n : 17 + 2 * n], y[17 + 2 * n : 17 + 3 * n]
+        """$\\cos\\theta_i$ and $\\sin\\theta_i$ from the state."""
+        layout = self.state_layout
+        return layout.get(y, "cos"), layout.get(y, "sin")
 
     def free_space(self, torsion_model: TorsionModel = "full") -> ConcentricTubeRobot:
         """The same robot under the free-space model (eqs. 3.19–3.25), with the
@@ -816,17 +868,9 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         if self.formulation == "curvature":
             b = self.breakpoints(q, load)
             xy0 = self._m_to_u(xy0, c0, s0, self._section(q, b[0], 0.5 * (b[0] + b[1])))
-        return jnp.concatenate(
-            [
-                self.base_position,
-                R0.reshape(9),
-                self._proximal_force(q, load),
-                xy0,
-                tau0,
-                c0,
-                s0,
-                jnp.zeros(n - 1, theta0.dtype),
-            ]
+        return self.state_layout.pack(
+            p=self.base_position, R=R0.reshape(9), n=self._proximal_force(q, load),
+            bending=xy0, tau=tau0, cos=c0, sin=s0, exposed=jnp.zeros(n - 1, theta0.dtype),
         )
 
     @property
@@ -834,12 +878,12 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         return self.formulation == "moment"
 
     def vector_field(self, s, y, q, load, segment: Segment):
-        n = self.num_tubes
-        R = y[3:12].reshape(3, 3)
-        nf = y[12:15]
-        xy = y[15:17]
-        tau = y[17 : 17 + n]
-        c, sn = self._cos_sin(y)
+        n, layout = self.num_tubes, self.state_layout
+        R = layout.get(y, "R", shape=(3, 3))
+        nf = layout.get(y, "n")
+        xy = layout.get(y, "bending")
+        tau = layout.get(y, "tau")
+        c, sn = layout.get(y, "cos"), layout.get(y, "sin")
         sec = self._section(q, s, segment.midpoint)
         if self.formulation == "moment":
             ax, ay, EI_sum = _bending_sum(sec.EI, sec.ux, sec.uy, c, sn, xy[0], xy[1])
@@ -868,10 +912,9 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
             dxy = self._curvature_rate(q, s, sec, c, sn, u1x, u1y, uix, uiy, uiz, dtheta,
                                        n_b, l_b)
         dR = times_hat(R, u1x, u1y, u1z)
-        return jnp.concatenate(
-            [R[:, 2], dR, -load.distributed_force, dxy, dtau, -sn * dtheta, c * dtheta,
-             self._exposed_rates(sec)]
-        )
+        return layout.pack(p=R[:, 2], R=dR, n=-load.distributed_force, bending=dxy,
+                           tau=dtau, cos=-sn * dtheta, sin=c * dtheta,
+                           exposed=self._exposed_rates(sec))
 
     def vector_field_rows(self, s, y, data: SegmentData):
         """The moment form of `vector_field` on the entries of the state (`y` a list of
@@ -881,11 +924,11 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         (`tests/test_batch.py` pins the two equal)."""
         if self.formulation != "moment":
             raise NotImplementedError("vector_field_rows: the moment formulation only")
-        n = self.num_tubes
+        n, layout = self.num_tubes, self.state_layout
         sec = data.section
-        R, nf, mx, my = y[3:12], y[12:15], y[15], y[16]
-        tau = y[17 : 17 + n]
-        c, sn = y[17 + n : 17 + 2 * n], y[17 + 2 * n : 17 + 3 * n]
+        R, nf, tau = layout.get(y, "R"), layout.get(y, "n"), layout.get(y, "tau")
+        mx, my = layout.get(y, "bending")
+        c, sn = layout.get(y, "cos"), layout.get(y, "sin")
         ux, uy, uz = self._u_star_rows(s, data)
         ax, ay, _ = _bending_sum(sec.EI, ux, uy, c, sn, mx, my)
         u1x, u1y = ax * data.bending_inverse, ay * data.bending_inverse
@@ -941,18 +984,18 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         return -jnp.stack([acc_x - n_b[1] + l_b[0], acc_y + n_b[0] + l_b[1]]) / EI_sum
 
     def jump(self, event, s, y, q, load):
-        n, k = self.num_tubes, event.index
+        n, k, layout = self.num_tubes, event.index, self.state_layout
         c, sn = self._cos_sin(y)
-        mxy = y[15:17]
+        mxy = layout.get(y, "bending")
         if self.formulation == "curvature":
             # u_1xy jumps where the section changes; m^b_xy is continuous.
             b = self.breakpoints(q, load)
             before = self._section(q, s, 0.5 * (b[k - 1] + b[k]))
             after = self._section(q, s, 0.5 * (b[k] + b[k + 1]))
             mxy = self._u_to_m(mxy, c, sn, before)
-        R = y[3:12].reshape(3, 3)
-        nf = y[12:15]
-        tau = y[17 : 17 + n]
+        R = layout.get(y, "R", shape=(3, 3))
+        nf = layout.get(y, "n")
+        tau = layout.get(y, "tau")
         if load.num_point_loads:
             force, moment = event.point_wrench(load)
             # Equilibrium of an element around s: n(s+) = n(s-) - F, m(s+) = m(s-) - L.
@@ -962,19 +1005,20 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
             tau = tau - _first(n) * (mb[2] / self.torsional_stiffness[0])
         if self.formulation == "curvature":
             mxy = self._m_to_u(mxy, c, sn, after)
-        return jnp.concatenate([y[:12], nf, mxy, tau, y[17 + n :]])
+        return layout.replace(y, n=nf, bending=mxy, tau=tau)
 
     def _end_mxy(self, y_end, q, load):
         if self.formulation == "moment":
-            return y_end[15:17]
+            return self.state_layout.get(y_end, "bending")
         b = self.breakpoints(q, load)
         sec = self._section(q, b[-1], 0.5 * (b[-2] + b[-1]))
-        return self._u_to_m(y_end[15:17], *self._cos_sin(y_end), sec)
+        return self._u_to_m(self.state_layout.get(y_end, "bending"), *self._cos_sin(y_end),
+                            sec)
 
     def residual(self, y_end, q, load):
-        n = self.num_tubes
-        R = y_end[3:12].reshape(3, 3)
-        tau = y_end[17 : 17 + n]
+        n, layout = self.num_tubes, self.state_layout
+        R = layout.get(y_end, "R", shape=(3, 3))
+        tau = layout.get(y_end, "tau")
         L_b = transpose_times(R, load.tip_moment)
         torsion = self.torsional_stiffness * tau - _first(n) * L_b[2]
         bending = self._end_mxy(y_end, q, load) - L_b[:2]
@@ -989,14 +1033,14 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         z part of $\\mathrm{vee}(R_1^T\\delta R_1)$), frozen where the tube ends, and the
         x, y parts of that body rotation: dual to the residual's torsional moments
         and body bending moment."""
-        n = self.num_tubes
-        R = states[:, 3:12].reshape(-1, 3, 3)
-        dR = tangents[:, 3:12, :].reshape(tangents.shape[0], 3, 3, -1)
+        n, layout = self.num_tubes, self.state_layout
+        R = layout.get(states, "R", shape=(3, 3))
+        dR = tangents[:, layout.slice("R"), :].reshape(tangents.shape[0], 3, 3, -1)
         phi = rotation_tangents(R, dR, "body")
-        c, sn = self._cos_sin(states.T)
-        c, sn = c.T[:, :, None], sn.T[:, :, None]
-        dc = tangents[:, 17 + n : 17 + 2 * n, :]
-        ds = tangents[:, 17 + 2 * n : 17 + 3 * n, :]
+        c, sn = self._cos_sin(states)
+        c, sn = c[:, :, None], sn[:, :, None]
+        dc = tangents[:, layout.slice("cos"), :]
+        ds = tangents[:, layout.slice("sin"), :]
         psi = phi[:, 2:3, :] + (c * ds - sn * dc)
         # Beyond its end a tube's angle is the one it ended with.
         ends = self.tube_ends(q)
@@ -1006,7 +1050,8 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         return jnp.concatenate([psi, phi[:, :2, :]], axis=1)
 
     def pose(self, y):
-        return y[:3], y[3:12].reshape(3, 3)
+        layout = self.state_layout
+        return layout.get(y, "p"), layout.get(y, "R", shape=(3, 3))
 
     # --- outputs -----------------------------------------------------------------------
 
@@ -1016,16 +1061,15 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         form only)."""
         if self.formulation != "moment":
             raise ValueError("internal_wrench needs formulation = 'moment'")
-        n = self.num_tubes
-        states = solution.states
+        layout, states = self.state_layout, solution.states
         present = self.tube_mask(solution)
+        twist = layout.get(states, "tau")
         mz = jnp.sum(
-            jnp.where(present, self.torsional_stiffness[None, :] * states[:, 17 : 17 + n], 0.0),
-            axis=1,
+            jnp.where(present, self.torsional_stiffness[None, :] * twist, 0.0), axis=1
         )
-        mb = jnp.concatenate([states[:, 15:17], mz[:, None]], axis=1)
+        mb = jnp.concatenate([layout.get(states, "bending"), mz[:, None]], axis=1)
         m = jnp.einsum("nij,nj->ni", solution.rotation, mb)
-        return states[:, 12:15], m
+        return layout.get(states, "n"), m
 
 
 def make_robot(
@@ -1035,7 +1079,9 @@ def make_robot(
     base_position=(0.0, 0.0, 0.0),
     base_rotation=None,
 ) -> AbstractConcentricTubeRobot:
-    """A concentric-tube robot from its tubes (innermost first).
+    """A concentric-tube robot from its tubes (innermost first), the model chosen by
+    name (as a robot file's `model` does); in code, prefer
+    [`LoadedConcentricTubeRobot.from_tubes`][] or [`ConcentricTubeRobot.from_tubes`][].
 
     **Arguments:**
 
@@ -1068,6 +1114,20 @@ def make_robot(
     return ConcentricTubeRobot(*fields, torsion[model])
 
 
+def concentric_tube_robot(tubes, **kwargs) -> AbstractConcentricTubeRobot:
+    """Deprecated: use [`LoadedConcentricTubeRobot.from_tubes`][] (or
+    [`ConcentricTubeRobot.from_tubes`][] for the free-space models). Arguments as
+    [`make_robot`][]."""
+    warnings.warn(
+        "ctr_jax.concentric_tube_robot is deprecated: use "
+        "LoadedConcentricTubeRobot.from_tubes(tubes) or "
+        "ConcentricTubeRobot.from_tubes(tubes, torsion_model=...)",
+        DeprecationWarning,
+        stacklevel=2,
+    )
+    return make_robot(tubes, **kwargs)
+
+
 __all__ = [
     "AbstractConcentricTubeRobot",
     "AbstractPrecurvature",
@@ -1077,5 +1137,8 @@ __all__ = [
     "PolynomialPrecurvature",
     "TabulatedPrecurvature",
     "Tube",
+    "free_space_state",
+    "loaded_state",
+    "concentric_tube_robot",
     "make_robot",
 ]

@@ -53,8 +53,10 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
     **Arguments:**
 
     - `tubes`: the tubes, a [`LoadedConcentricTubeRobot`][] (e.g. from
-      [`make_robot`][] or a robot file): geometry, materials, precurvatures, base pose,
-      integrator steps.
+      [`LoadedConcentricTubeRobot.from_tubes`][] or a robot file): geometry, materials,
+      precurvatures, base pose, integrator steps.
+      [`from_tubes`][ctr_jax.ConcentricTendonRobot.from_tubes] builds it from the
+      [`Tube`][]s in the same call.
     - `routes`: one [`AbstractRoute`][] per tendon, in tube 1's cross section and
       material frame, as a function of the arc length along tube 1 from its base.
     - `ends`: arc length along tube 1, from its base, where each tendon is attached
@@ -90,8 +92,9 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
     ):
         if type(tubes) is not LoadedConcentricTubeRobot:
             raise TypeError(
-                "tubes must be a LoadedConcentricTubeRobot (make_robot(tubes, "
-                f"model='loaded')), got {type(tubes).__name__}"
+                "tubes must be a LoadedConcentricTubeRobot "
+                "(LoadedConcentricTubeRobot.from_tubes(tubes), or build both with "
+                f"ConcentricTendonRobot.from_tubes), got {type(tubes).__name__}"
             )
         if tubes.formulation != "moment":
             raise ValueError("tubes must use the 'moment' formulation")
@@ -115,6 +118,26 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
             routes, ends, float(length), limit, owner="ConcentricTendonRobot",
             carrier="a tendon-actuated tube", span=("on tube 1, in ", " along it from its base"))
         self.cross_section_radius = jnp.asarray(limit, jnp.result_type(float))
+
+    @classmethod
+    def from_tubes(
+        cls,
+        tubes,
+        routes: Sequence[AbstractRoute],
+        ends: ArrayLike | None = None,
+        *,
+        base_position=(0.0, 0.0, 0.0),
+        base_rotation=None,
+        cross_section_radius: float | None = None,
+        steps_per_segment: int | None = None,
+    ) -> "ConcentricTendonRobot":
+        """The hybrid robot from a sequence of [`Tube`][] (innermost first, the
+        tendons on tube 1): [`LoadedConcentricTubeRobot.from_tubes`][] with the base
+        pose, then the arguments above."""
+        loaded = LoadedConcentricTubeRobot.from_tubes(
+            tubes, base_position=base_position, base_rotation=base_rotation)
+        return cls(loaded, routes, ends, cross_section_radius=cross_section_radius,
+                   steps_per_segment=steps_per_segment)
 
     # --- structure -----------------------------------------------------------------------
 
@@ -158,11 +181,13 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
         static list) where they end at arc length `s`, from the state just before it
         (`s_mid`: the midpoint of the segment before)."""
         idx = np.asarray(which, dtype=int)
-        R = y[3:12].reshape(3, 3)
+        layout = self.state_layout
+        R = layout.get(y, "R", shape=(3, 3))
         c, sn = self._cos_sin(y)
         sec = self._section(q, s, s_mid)
-        u1x, u1y = self._m_to_u(y[15:17], c, sn, sec)
-        u1z = y[17] if sec.uz is None else y[17] + sec.uz[0]
+        u1x, u1y = self._m_to_u(layout.get(y, "bending"), c, sn, sec)
+        tau1 = y[layout.offset("tau")]  # tube 1's twist
+        u1z = tau1 if sec.uz is None else tau1 + sec.uz[0]
         beta1 = self.split_actuation(q)[1][0]
         X = route_samples([self.routes[i] for i in which], s - beta1)
         rx, ry, dx, dy = X[0], X[1], X[2], X[3]
@@ -175,12 +200,12 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
     def _apply_moment(self, y, moment):
         """$m(s^+) = m(s^-) - L$ for a point moment $L$ (global frame): its bending
         part on the tubes together, its axial part on tube 1."""
-        n = self.num_tubes
-        R = y[3:12].reshape(3, 3)
+        n, layout = self.num_tubes, self.state_layout
+        R = layout.get(y, "R", shape=(3, 3))
         mb = transpose_times(R, moment)
-        mxy = y[15:17] - mb[:2]
-        tau = y[17 : 17 + n] - _first(n) * (mb[2] / self.torsional_stiffness[0])
-        return jnp.concatenate([y[:15], mxy, tau, y[17 + n :]])
+        mxy = layout.get(y, "bending") - mb[:2]
+        tau = layout.get(y, "tau") - _first(n) * (mb[2] / self.torsional_stiffness[0])
+        return layout.replace(y, bending=mxy, tau=tau)
 
     def jump(self, event, s, y, q, load):
         """Point loads as in the tubes' model; each tendon ending here adds its

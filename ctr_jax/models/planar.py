@@ -27,7 +27,13 @@ from jaxtyping import Array, Float
 
 from .._core.actuation import ActuationSpec, ActuatorGroup, numpy_if_concrete
 from .._core.problem import AbstractRobotModel, Segment
+from .._core.state import StateLayout
 from ..lie import rot_z
+
+PLANAR_STATE = StateLayout(x=1, y=1, theta=1, u=1)
+"""The planar robot's state $[x, y, \\theta, u]$: position in the plane, tangent angle
+and curvature."""
+_X, _Y, _THETA, _U = (PLANAR_STATE.offset(name) for name in PLANAR_STATE.names)
 
 
 class PlanarTendonRobot(AbstractRobotModel):
@@ -92,7 +98,12 @@ class PlanarTendonRobot(AbstractRobotModel):
 
     @property
     def num_states(self):
-        return 4
+        return PLANAR_STATE.size
+
+    @property
+    def state_layout(self) -> StateLayout:
+        """[`PLANAR_STATE`][]: $[x, y, \\theta, u]$."""
+        return PLANAR_STATE
 
     @property
     def num_unknowns(self):
@@ -123,7 +134,7 @@ class PlanarTendonRobot(AbstractRobotModel):
 
     def vector_field(self, s, y, q, load, segment: Segment):
         del q, segment
-        theta, u = y[2], y[3]
+        theta, u = y[_THETA], y[_U]
         c, sn = jnp.cos(theta), jnp.sin(theta)
         nx, ny = self._internal_force(s, load)
         du = (nx * sn - ny * c - load.distributed_moment[2]) / self.bending_stiffness
@@ -133,11 +144,11 @@ class PlanarTendonRobot(AbstractRobotModel):
         del s, load
         k = event.index
         # Breakpoint k (1 <= k < n) is where torque k acts (q[k - 1]).
-        return y.at[3].add(-q[k - 1] / self.bending_stiffness)
+        return y.at[_U].add(-q[k - 1] / self.bending_stiffness)
 
     def residual(self, y_end, q, load):
         return jnp.stack([
-            y_end[3] - (q[-1] + load.tip_moment[2]) / self.bending_stiffness
+            y_end[_U] - (q[-1] + load.tip_moment[2]) / self.bending_stiffness
         ])
 
     def residual_scale(self, q, load):
@@ -148,7 +159,7 @@ class PlanarTendonRobot(AbstractRobotModel):
         """$\\delta\\theta$ (the residual is the tip curvature, $EI$ times the moment
         dual to θ)."""
         del s, states, q, load
-        return tangents[:, 2:3, :]
+        return tangents[:, PLANAR_STATE.slice("theta"), :]
 
     def initial_guess(self, q, load):
         # The base moment of the straight robot: every torque, the tip moment and the
@@ -157,8 +168,8 @@ class PlanarTendonRobot(AbstractRobotModel):
         return jnp.stack([m0 / self.bending_stiffness])
 
     def pose(self, y):
-        return (jnp.stack([y[0], y[1], jnp.zeros_like(y[0])]),
-                rot_z(jnp.cos(y[2]), jnp.sin(y[2])))
+        return (jnp.stack([y[_X], y[_Y], jnp.zeros_like(y[_X])]),
+                rot_z(jnp.cos(y[_THETA]), jnp.sin(y[_THETA])))
 
     def default_integrator(self):
         from .._core.integrate import FixedStep
@@ -192,4 +203,4 @@ def dissertation_robot() -> PlanarTendonRobot:
     return PlanarTendonRobot.from_material(0.242, 0.8e-3, 210e9)
 
 
-__all__ = ["PlanarTendonRobot", "dissertation_robot"]
+__all__ = ["PLANAR_STATE", "PlanarTendonRobot", "dissertation_robot"]

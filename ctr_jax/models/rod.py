@@ -19,6 +19,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .._core.problem import AbstractRobotModel, Segment
+from .._core.state import StateLayout
 from .._load import Load
 from ..lie import (
     cross,
@@ -29,6 +30,10 @@ from ..lie import (
     transpose_times,
 )
 from ._sections import circular_section, shear_modulus_of
+
+ROD_STATE = StateLayout(p=3, R=9, n=3, m=3)
+"""The rod's state $y = [p, R, n, m]$: position, rotation (row-major), internal force
+and moment (global frame). The tendon robot's state is the same."""
 
 
 class Rod(AbstractRobotModel):
@@ -126,7 +131,12 @@ class Rod(AbstractRobotModel):
 
     @property
     def num_states(self) -> int:
-        return 18
+        return ROD_STATE.size
+
+    @property
+    def state_layout(self) -> StateLayout:
+        """[`ROD_STATE`][]: $y = [p, R, n, m]$."""
+        return ROD_STATE
 
     @property
     def num_unknowns(self) -> int:
@@ -154,9 +164,8 @@ class Rod(AbstractRobotModel):
         return self.length
 
     def initial_state(self, unknowns, q, load):
-        return jnp.concatenate(
-            [self.base_position, self.base_rotation.reshape(9), unknowns]
-        )
+        # y_u = [n(0); m(0)] is the span of the blocks n and m, at the end of the state.
+        return jnp.concatenate([self.base_position, self.base_rotation.reshape(9), unknowns])
 
     def _precurvature(self, s_mid):
         ends = self._section_ends()
@@ -165,20 +174,27 @@ class Rod(AbstractRobotModel):
 
     def strains(self, y, s_mid):
         """Body-frame $v$ and $u$ from the state (constitutive law, eq. 2.12)."""
-        R = y[3:12].reshape(3, 3)
-        n, m = y[12:15], y[15:18]
-        u = transpose_times(R, m) / self.bending_torsion_stiffness + self._precurvature(s_mid)
+        R = ROD_STATE.get(y, "R", shape=(3, 3))
+        n, m = ROD_STATE.get(y, "n"), ROD_STATE.get(y, "m")
+        return self.constitutive_strains(R, n, m, self._precurvature(s_mid))
+
+    def constitutive_strains(self, R, n, m, u_star):
+        """Body-frame $v = K_{se}^{-1} R^T n + e_3$ and $u = K_{bt}^{-1} R^T m + u^*$
+        (eq. 2.12; $v = e_3$ without shear and extension) from the internal force and
+        moment in the global frame and the precurvature `u_star` there. The one
+        constitutive law of the rod, which the tendon robot reads too."""
+        u = transpose_times(R, m) / self.bending_torsion_stiffness + u_star
         if self.shear_extension:
             v = transpose_times(R, n) / self.shear_extension_stiffness + jnp.array(
                 [0.0, 0.0, 1.0]
             )
         else:
-            v = jnp.array([0.0, 0.0, 1.0], dtype=y.dtype)
+            v = jnp.array([0.0, 0.0, 1.0], dtype=u.dtype)
         return v, u
 
     def vector_field(self, s, y, q, load, segment: Segment):
-        R = y[3:12].reshape(3, 3)
-        n = y[12:15]
+        R = ROD_STATE.get(y, "R", shape=(3, 3))
+        n = ROD_STATE.get(y, "n")
         v, u = self.strains(y, segment.midpoint)
         # Products written out (see `ctr_jax.lie.times`): this runs ~10^4 times a solve.
         dp = times(R, v) if self.shear_extension else R[:, 2]
@@ -186,7 +202,7 @@ class Rod(AbstractRobotModel):
         f = load.distributed_force + self.weight_per_length
         dn = -f
         dm = -cross(dp, n) - load.distributed_moment
-        return jnp.concatenate([dp, dR, dn, dm])
+        return ROD_STATE.pack(p=dp, R=dR, n=dn, m=dm)
 
     # --- the batch-last kernel -------------------------------------------------------------
 
@@ -218,7 +234,7 @@ class Rod(AbstractRobotModel):
         row-major). The same equations in another layout (`tests/test_batch.py` pins
         the two equal)."""
         del s
-        R, n, m = y[3:12], y[12:15], y[15:18]
+        R, n, m = ROD_STATE.get(y, "R"), ROD_STATE.get(y, "n"), ROD_STATE.get(y, "m")
         kb, us = data.bending_inverse, data.precurvature
         # u = K_BT^{-1} R^T m + u*
         ux, uy, uz = (
@@ -249,12 +265,11 @@ class Rod(AbstractRobotModel):
     def jump(self, event, s, y, q, load):
         force, moment = event.point_wrench(load)
         # Equilibrium of an element around s: n(s+) = n(s-) - F, m(s+) = m(s-) - L.
-        return y.at[12:15].add(-force).at[15:18].add(-moment)
+        return ROD_STATE.add(y, n=-force, m=-moment)
 
     def residual(self, y_end, q, load):
-        return jnp.concatenate(
-            [y_end[12:15] - load.tip_force, y_end[15:18] - load.tip_moment]
-        )
+        return jnp.concatenate([ROD_STATE.get(y_end, "n") - load.tip_force,
+                                ROD_STATE.get(y_end, "m") - load.tip_moment])
 
     def residual_scale(self, q, load):
         EI = self.bending_torsion_stiffness[0]
@@ -274,9 +289,10 @@ class Rod(AbstractRobotModel):
     def stability_coordinates(self, s, states, tangents, q, load):
         """$[\\delta p;\\ \\mathrm{vee}(\\delta R\\,R^T)]$, base frame: dual by virtual
         work to the residual's spatial force and moment about the tip."""
-        R = states[:, 3:12].reshape(-1, 3, 3)
-        dR = tangents[:, 3:12, :].reshape(tangents.shape[0], 3, 3, -1)
-        return jnp.concatenate([tangents[:, :3, :], rotation_tangents(R, dR)], axis=1)
+        R = ROD_STATE.get(states, "R", shape=(3, 3))
+        dR = tangents[:, ROD_STATE.slice("R"), :].reshape(tangents.shape[0], 3, 3, -1)
+        dp = tangents[:, ROD_STATE.slice("p"), :]
+        return jnp.concatenate([dp, rotation_tangents(R, dR)], axis=1)
 
     def describe(self) -> dict:
         return {
@@ -292,7 +308,7 @@ class Rod(AbstractRobotModel):
         }
 
     def pose(self, y):
-        return y[:3], y[3:12].reshape(3, 3)
+        return ROD_STATE.get(y, "p"), ROD_STATE.get(y, "R", shape=(3, 3))
 
     def default_integrator(self):
         """32 RK4 steps per segment: ≤ 1 µm max tip error on the built-in rods up to
@@ -308,7 +324,7 @@ class Rod(AbstractRobotModel):
 
     def internal_wrench(self, states):
         """Internal force $n$ and moment $m$ (global frame) at the solution's nodes."""
-        return states[..., 12:15], states[..., 15:18]
+        return ROD_STATE.get(states, "n"), ROD_STATE.get(states, "m")
 
 
 class RodSegmentData(NamedTuple):

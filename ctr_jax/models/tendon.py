@@ -33,9 +33,10 @@ from jaxtyping import Array, ArrayLike, Float
 from .._core.actuation import ActuationSpec, ActuatorGroup
 from .._core.actuation import concrete as _concrete
 from .._core.problem import AbstractRobotModel, Segment
+from .._core.state import StateLayout
 from .._load import Load
 from ..lie import times_hat_rows
-from .rod import Rod
+from .rod import ROD_STATE, Rod
 from .tendon_routes import (
     AbstractRoute,
     HelicalRoute,
@@ -194,7 +195,12 @@ class TendonRobot(AbstractRobotModel):
 
     @property
     def num_states(self) -> int:
-        return 18
+        return ROD_STATE.size
+
+    @property
+    def state_layout(self) -> StateLayout:
+        """The backbone's, [`ROD_STATE`][]: $y = [p, R, n, m]$."""
+        return ROD_STATE
 
     @property
     def num_unknowns(self) -> int:
@@ -263,8 +269,8 @@ class TendonRobot(AbstractRobotModel):
 
     def vector_field(self, s, y, q, load, segment: Segment):
         rod = self.backbone
-        R = y[3:12].reshape(3, 3)
-        n, m = y[12:15], y[15:18]
+        R = ROD_STATE.get(y, "R", shape=(3, 3))
+        n, m = ROD_STATE.get(y, "n"), ROD_STATE.get(y, "m")
         R_t = R.T
         Rt_n, Rt_m = _mv(R_t, n), _mv(R_t, m)
         u = Rt_m / rod.bending_torsion_stiffness + rod._precurvature(segment.midpoint)
@@ -283,7 +289,7 @@ class TendonRobot(AbstractRobotModel):
             f_t, l_t = self._tendon_loads(s, y, R, Rt_n, Rt_m, v, u, f_e, l_e, q, segment)
             dn = dn - f_t
             dm = dm - l_t
-        return jnp.concatenate([dp, dR.reshape(9), dn, dm])
+        return ROD_STATE.pack(p=dp, R=dR.reshape(9), n=dn, m=dm)
 
     def _tendon_loads(self, s, y, R, Rt_n, Rt_m, v, u, f_e, l_e, q, segment):
         """$f_t$, $l_t$ of eq. 4.15 (global frame), with $\\dot u$, $\\dot v$ from eq.
@@ -401,7 +407,7 @@ class TendonRobot(AbstractRobotModel):
         the two equal). The point-moment model's field is the plain rod's."""
         rod = self.backbone
         coupled = self.tendon_model == "coupled"
-        R, n, m = y[3:12], y[12:15], y[15:18]
+        R, n, m = ROD_STATE.get(y, "R"), ROD_STATE.get(y, "n"), ROD_STATE.get(y, "m")
         K_bt, K_se, us = data.bending_stiffness, data.shear_stiffness, data.precurvature
         # u = K_BT^{-1} R^T m + u*, v = K_SE^{-1} R^T n + e3 (divided, as in
         # `vector_field`; XLA multiplies by the reciprocal of a constant stiffness).
@@ -553,21 +559,6 @@ class TendonRobot(AbstractRobotModel):
             body_l = [b[i] + Hdu[i] for i in range(3)]
         return _rows_times(R, body_f), _rows_times(R, body_l)
 
-    def _strains(self, R_t, n, m, u_star):
-        """Body-frame $v$, $u$ (eq. 2.12) as arrays; `u_star` (3, ...) may carry a
-        trailing axis over tendons, and so do $u$ and $v$ then."""
-        rod = self.backbone
-        Rt_m = _mv(R_t, m)
-        u = (Rt_m / rod.bending_torsion_stiffness).reshape(
-            (3,) + (1,) * (u_star.ndim - 1)
-        ) + u_star
-        e3 = jnp.asarray(_E3, R_t.dtype)
-        if rod.shear_extension:
-            v = _mv(R_t, n) / rod.shear_extension_stiffness + e3
-        else:
-            v = e3
-        return v.reshape((3,) + (1,) * (u.ndim - 1)), u
-
     def _termination_loads(self, which, y, q):
         """Force and moment (global frame, each (3, len(which))) that the tendons
         `which` (a static list) apply where they end, from the state just before their
@@ -576,10 +567,13 @@ class TendonRobot(AbstractRobotModel):
         rod = self.backbone
         idx = np.asarray(which, dtype=int)
         s = self.ends[idx]
-        R = y[3:12].reshape(3, 3)
+        R = ROD_STATE.get(y, "R", shape=(3, 3))
         # The precurvature look-up at a section end picks the section before it.
         u_star = jax.vmap(rod._precurvature)(s).T  # (3, tendons)
-        v, u = self._strains(R.T, y[12:15], y[15:18], u_star)
+        n, m = ROD_STATE.get(y, "n"), ROD_STATE.get(y, "m")
+        # The rod's constitutive law at each end's precurvature: (3, tendons) each.
+        v, u = jax.vmap(lambda us: rod.constitutive_strains(R, n, m, us), in_axes=1,
+                        out_axes=1)(u_star)
         X = route_samples([self.routes[i] for i in which], s)
         rx, ry, dx, dy = X[0], X[1], X[2], X[3]
         pb = jnp.stack(tendon_tangent(u, v, rx, ry, dx, dy))
@@ -625,7 +619,7 @@ class TendonRobot(AbstractRobotModel):
             if early:
                 moment = moment + L
             # Eq. 4.20: n(σ+) = n(σ-) - F(σ), m(σ+) = m(σ-) - L(σ).
-            return y.at[12:15].add(-force).at[15:18].add(-moment)
+            return ROD_STATE.add(y, n=-force, m=-moment)
 
         section_ends = jnp.cumsum(rod.section_lengths)[:-1]
         u_star_before = rod.section_curvatures[jnp.sum(s > section_ends)]
@@ -646,19 +640,20 @@ class TendonRobot(AbstractRobotModel):
         total_before = self._section_wrench(y, tau_before, u_star_before, routes)
         target = total_before - jnp.concatenate([force, moment])
         # Start from eq. 4.20 with the termination loads of eq. 4.18–4.19.
-        x = y[12:18] - jnp.concatenate([force, moment])
+        wrench = ROD_STATE.span("n", "m")
+        x = y[wrench] - jnp.concatenate([force, moment])
         if early:
             x = x - jnp.concatenate([F, L])
 
         def balance(x):
-            after = y.at[12:18].set(x)
+            after = y.at[wrench].set(x)
             return self._section_wrench(after, tau_after, u_star_after, routes) - target
 
         def newton(_, x):
             return x - jnp.linalg.solve(jax.jacfwd(balance)(x), balance(x))
 
         x = jax.lax.fori_loop(0, 4, newton, x)
-        return y.at[12:18].set(x)
+        return y.at[wrench].set(x)
 
     def _section_wrench(self, y, tau, u_star, routes):
         """$[n + \\sum_i \\tau_i t_i;\\ m + \\sum_i (R r_i) \\times \\tau_i t_i]$: the
@@ -668,8 +663,8 @@ class TendonRobot(AbstractRobotModel):
         Newton loop, under the shooting Jacobian, and there the few dot kernels make a
         smaller program than the written-out arithmetic of the vector field."""
         rod = self.backbone
-        R = y[3:12].reshape(3, 3)
-        n, m = y[12:15], y[15:18]
+        R = ROD_STATE.get(y, "R", shape=(3, 3))
+        n, m = ROD_STATE.get(y, "n"), ROD_STATE.get(y, "m")
         u = (R.T @ m) / rod.bending_torsion_stiffness + u_star
         v = jnp.asarray(_E3, y.dtype)
         if rod.shear_extension:
@@ -689,7 +684,8 @@ class TendonRobot(AbstractRobotModel):
             if self.tendon_model == "coupled":
                 force = force + jnp.sum(F, axis=1)
             moment = moment + jnp.sum(L, axis=1)
-        return jnp.concatenate([y_end[12:15] - force, y_end[15:18] - moment])
+        return jnp.concatenate([ROD_STATE.get(y_end, "n") - force,
+                                ROD_STATE.get(y_end, "m") - moment])
 
     def residual_scale(self, q, load):
         return self.backbone.residual_scale(q, load)
