@@ -165,8 +165,6 @@ def main():
 
     import ctr_jax as ctr
     jac = importlib.import_module("ctr_jax._jacobians")
-    from ctr_jax._core.sensitivity import shoot_propagated
-    from ctr_jax._core.shooting import shoot
 
     model, desc, Q, loads = build(args.points)
     print(desc)
@@ -212,7 +210,7 @@ def main():
         solve_stage = jac._solve_stage
         t0 = time.perf_counter()
         first = solve_stage(
-            model, q0, load0, model.initial_guess(q0, load0), integrator, newton, "default"
+            model, q0, load0, model.initial_guess(q0, load0), integrator, newton
         )
         jax.block_until_ready(first)
         entry["compile_solve_s"] = time.perf_counter() - t0
@@ -226,7 +224,6 @@ def main():
                     model.initial_guess(qi, ld),
                     integrator,
                     newton,
-                    "default",
                 )
             )
             t_solve += dt
@@ -297,10 +294,11 @@ def main():
             dq = (jnp.asarray(Q[min(i0 + 1, args.points - 1)]) - qa) * 1e-3
             guess = path[0].unknowns
             lat = {}
-            for shooting in ("default", "propagation"):
+            solvers = {"default": ctr.Newton(), "propagation": ctr.PropagatedNewton()}
+            for shooting, solver in solvers.items():
                 jax.block_until_ready(
                     jac.jacobians(
-                        model, qa, ld, guess=guess, integrator=integrator, shooting=shooting
+                        model, qa, ld, guess=guess, integrator=integrator, newton=solver
                     )
                 )
                 ts, g = [], guess
@@ -308,7 +306,7 @@ def main():
                     qk = qa + (k % 50) * dq
                     t = time.perf_counter()
                     r = jac.jacobians(
-                        model, qk, ld, guess=g, integrator=integrator, shooting=shooting
+                        model, qk, ld, guess=g, integrator=integrator, newton=solver
                     )
                     jax.block_until_ready(r)
                     ts.append(time.perf_counter() - t)
@@ -325,15 +323,15 @@ def main():
             entry["warm_latency"] = lat
             # Shooting alone: default damped Newton vs Newton with propagated B_u.
             shoots = {}
-            for name, fn in (("default", shoot), ("propagation", shoot_propagated)):
-                f = eqx.filter_jit(fn)
+            for name, solver in solvers.items():
+                f = eqx.filter_jit(lambda m, q, ld, g, i, s: s.shoot(m, q, ld, g, i))
                 cold = model.initial_guess(qa, ld)
-                jax.block_until_ready(f(model, qa, ld, cold, integrator, newton))
+                jax.block_until_ready(f(model, qa, ld, cold, integrator, solver))
                 for start, g0 in (("warm", guess + 1e-3 * jnp.abs(guess)), ("cold", cold)):
                     ts = []
                     for _ in range(20):
                         t = time.perf_counter()
-                        u, st = f(model, qa, ld, g0, integrator, newton)[:2]
+                        u, st = f(model, qa, ld, g0, integrator, solver)[:2]
                         jax.block_until_ready(u)
                         ts.append(time.perf_counter() - t)
                     shoots[f"{name}_{start}"] = {
@@ -391,7 +389,7 @@ def batched_throughput(model, Q, loads, solved, ok, integrator, newton, points):
     @eqx.filter_jit
     def batched(Q, load_b, guesses):
         def one(qi, ld, g):
-            sv = jac._solve_stage.__wrapped__(model, qi, ld, g, integrator, newton, "default")
+            sv = jac._solve_stage.__wrapped__(model, qi, ld, g, integrator, newton)
             return jac._derivative_stage.__wrapped__(
                 model, qi, ld, sv, integrator, newton, jac.Propagation(), False
             )

@@ -20,6 +20,7 @@ ones (same wrench coordinates).
 
 import abc
 import dataclasses
+import warnings
 from typing import ClassVar, Literal
 
 import equinox as eqx
@@ -31,6 +32,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._core.integrate import AbstractIntegrator, ModelDefault, integrate, resolve_integrator
 from ._core.problem import AbstractRobotModel
 from ._core.sensitivity import (
+    PropagatedNewton,
     body_from_spatial,
     eliminate_unknowns,
     fixed_arc_length,
@@ -38,11 +40,10 @@ from ._core.sensitivity import (
     node_derivatives,
     pack_parameters,
     propagate,
-    shoot_propagated,
     spatial_twists,
     unpack_parameters,
 )
-from ._core.shooting import Newton, Result, implicit_unknowns, shoot
+from ._core.shooting import AbstractShootingSolver, Newton, Result, implicit_unknowns
 from ._load import Load
 from .lie import hat
 
@@ -324,7 +325,7 @@ def _bvp_fd(model, q, load, unknowns, integrator, newton, along, step, scheme):
     def bvp(th):
         qq, ld = unpack_parameters(th, load, n_q)
         # Each perturbed BVP is solved anew, warm-started from the base solution.
-        u, stats, y_end = shoot(model, qq, ld, unknowns, integrator, newton)
+        u, stats, y_end = newton.shoot(model, qq, ld, unknowns, integrator)
         if along:
             _, _, ys = integrate(model, integrator, u, qq, ld, dense=True)
             return ys, stats.converged
@@ -333,7 +334,7 @@ def _bvp_fd(model, q, load, unknowns, integrator, newton, along, step, scheme):
     # The base solution polished to the same (tight) tolerance as the perturbed ones,
     # which are warm-started from it: their difference is then the derivative, not
     # the solver's tolerance over the step.
-    unknowns, base_stats, _ = shoot(model, q, load, unknowns, integrator, newton)
+    unknowns, base_stats, _ = newton.shoot(model, q, load, unknowns, integrator)
     y_end, _, ys = integrate(model, integrator, unknowns, q, load, dense=along)
     base = ys if along else y_end
     h, (values, ok) = _perturbed(bvp, theta, step, scheme)
@@ -358,16 +359,13 @@ class _Solved(eqx.Module):
 
 
 @eqx.filter_jit
-def _solve_stage(model, q, load, guess, integrator, newton, shooting):
+def _solve_stage(model, q, load, guess, integrator, solver):
     """The shooting solve, shared by every method (one compilation per model)."""
     args = jax.tree.map(
         lambda x: jax.lax.stop_gradient(x) if eqx.is_array(x) else x,
         (model, q, load, guess),
     )
-    if shooting == "propagation":
-        u, stats = shoot_propagated(*args, integrator, newton)
-    else:
-        u, stats, _ = shoot(*args, integrator, newton)
+    u, stats, _ = solver.shoot(*args, integrator)
     return _Solved(u, stats.converged, stats.residual_norm, stats.iterations, stats.result)
 
 
@@ -457,12 +455,12 @@ def jacobians(
     along: bool = False,
     guess: Float[Array, " unknowns"] | None = None,
     integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
-    newton: Newton = DEFAULT_NEWTON,
+    newton: AbstractShootingSolver = DEFAULT_NEWTON,
     wrench_arc_lengths=None,
     fd_step: float | None = None,
     fd_scheme: Literal["forward", "central"] = "forward",
     fd_batched: bool = True,
-    shooting: Literal["default", "propagation"] = "default",
+    shooting: Literal["default", "propagation"] | None = None,
 ) -> Jacobians:
     """Solve a configuration and compute its Jacobian and compliance matrices (§5.1).
 
@@ -482,7 +480,10 @@ def jacobians(
     - `along`: also return the matrices at every node along the robot (fixed-$s$
       derivatives: eqs. 5.8–5.9 as functions of $s$).
     - `guess`: warm start for $y_u(0)$ (e.g. the `unknowns` of a nearby result).
-    - `integrator`, `newton`: as for [`ctr_jax.solve`][].
+    - `integrator`, `newton`: as for [`ctr_jax.solve`][]: `newton` is the shooting
+      strategy, [`Newton`][] (default) or [`PropagatedNewton`][] (Newton with $B_u$
+      from derivative propagation, no continuation). It solves the configuration and,
+      for [`BVPFiniteDifference`][], every perturbed problem.
     - `wrench_arc_lengths`: arc lengths (m) at which to add zero point loads, so that
       `point_spatial_compliance` also reports the tip's compliance to a wrench applied
       there (the model must support point loads, as [`ctr_jax.Rod`][] does). Changing
@@ -490,15 +491,15 @@ def jacobians(
     - `fd_step`, `fd_scheme`, `fd_batched`: with a method named by a string, the
       `step`, `scheme` and `batched` of [`IVPFiniteDifference`][] or
       [`BVPFiniteDifference`][] (ignored by the other two).
-    - `shooting`: `"default"` (the core's damped Newton with continuation) or
-      `"propagation"` (Newton with $B_u$ from derivative propagation, no continuation;
-      see `ctr_jax._core.sensitivity.shoot_propagated`).
+    - `shooting`: deprecated; pass `newton=PropagatedNewton()` instead.
+      `"propagation"` solves the configuration with a [`PropagatedNewton`][] of
+      `newton`'s `tol`, `max_backtracks` and `max_total_steps` (finite differences of
+      the BVP still use `newton`); `"default"` changes nothing.
 
     **Returns:** a [`Jacobians`][].
     """
     method = _method(method, fd_step, fd_scheme, fd_batched)
-    if shooting not in ("default", "propagation"):
-        raise ValueError(f"shooting must be 'default' or 'propagation', got {shooting!r}")
+    solver = _shooting_solver(newton, shooting)
     if q is None:
         q = model.default_actuation()
     q = jnp.asarray(q, dtype=jnp.result_type(float))
@@ -508,9 +509,33 @@ def jacobians(
         load = with_probe_loads(load, wrench_arc_lengths)
     if guess is None:
         guess = model.initial_guess(q, load)
-    solved = _solve_stage(model, q, load, guess, integrator, newton, shooting)
+    solved = _solve_stage(model, q, load, guess, integrator, solver)
     method, newton = method.prepared(newton, q.dtype)
     return _derivative_stage(model, q, load, solved, integrator, newton, method, along)
+
+
+def _shooting_solver(newton, shooting) -> AbstractShootingSolver:
+    """The strategy that solves the configuration, from `jacobians`' `newton` and its
+    deprecated `shooting` string."""
+    if not isinstance(newton, AbstractShootingSolver):
+        raise TypeError(
+            "newton must be a shooting strategy, ctr_jax.Newton(...) or "
+            f"ctr_jax.PropagatedNewton(...); got a {type(newton).__name__}"
+        )
+    if shooting is None:
+        return newton
+    if shooting not in ("default", "propagation"):
+        raise ValueError(f"shooting must be 'default' or 'propagation', got {shooting!r}")
+    warnings.warn(
+        "jacobians(shooting=...) is deprecated: pass newton=ctr_jax.PropagatedNewton() "
+        "for Newton with B_u from derivative propagation",
+        DeprecationWarning,
+        stacklevel=3,
+    )
+    if shooting == "default":
+        return newton
+    return PropagatedNewton(tol=newton.tol, max_backtracks=newton.max_backtracks,
+                            max_total_steps=newton.max_total_steps)
 
 
 def _method(method, fd_step, fd_scheme, fd_batched) -> AbstractJacobianMethod:

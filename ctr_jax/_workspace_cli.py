@@ -12,6 +12,8 @@ from .workspace._sequences import SCHEMES, grid_points_per_axis
 
 def add_workspace_parser(subparsers) -> None:
     """Add `ctr-jax workspace` to the command line's subparsers."""
+    from .cli import _positive_int
+
     p = subparsers.add_parser(
         "workspace",
         help="sample a robot's workspace",
@@ -21,7 +23,7 @@ def add_workspace_parser(subparsers) -> None:
         "Several CPU devices: XLA_FLAGS=--xla_force_host_platform_device_count=K.",
     )
     p.add_argument("robot", metavar="ROBOT.toml", help="robot file")
-    p.add_argument("--samples", "-n", type=int, required=True, metavar="N",
+    p.add_argument("--samples", "-n", type=_positive_int, required=True, metavar="N",
                    help="number of samples (grid: the largest full grid of at most N)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--scheme", choices=SCHEMES, default="random",
@@ -39,7 +41,7 @@ def add_workspace_parser(subparsers) -> None:
                    help="constant tip moment in the base frame (N·m)")
     p.add_argument("--distributed-force", nargs=3, type=float, metavar=("FX", "FY", "FZ"),
                    help="constant force per length in the base frame, e.g. weight (N/m)")
-    p.add_argument("--chunk-size", type=int, default=1024,
+    p.add_argument("--chunk-size", type=_positive_int, default=1024,
                    help="samples per vmapped call (default 1024)")
     p.add_argument("--resume", action="store_true",
                    help="finish an interrupted run in DIR (settings must match)")
@@ -54,10 +56,6 @@ def cmd_workspace(args) -> int:
     from .robot_files import load_robot
     from .workspace import SUMMARY, sample
 
-    if args.samples is None or args.samples <= 0:
-        raise CliError(f"--samples {args.samples}: must be a positive integer")
-    if args.chunk_size <= 0:
-        raise CliError(f"--chunk-size {args.chunk_size}: must be a positive integer")
     model = load_robot(args.robot)
     bounds = None
     if args.bounds:

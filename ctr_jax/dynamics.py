@@ -55,14 +55,16 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from ._core.actuation import is_concrete
 from ._core.integrate import RK4, FixedStep
 from ._core.problem import AbstractRobotModel, Segment
 from ._core.shooting import Newton
 from ._core.solve import solve
+from ._core.state import StateLayout
 from ._load import Load
 from .lie import cross, hat, transpose_times
 from .models._sections import circular_section
-from .models.rod import Rod
+from .models.rod import ROD_STATE, Rod
 from .models.tendon import TendonRobot
 from .models.tendon_routes import route_samples, tendon_tangent
 
@@ -318,14 +320,20 @@ class DynamicTendonRobot(eqx.Module):
 # Grid values carried between time steps: v, u, q, ω at every evaluation point.
 _V, _U, _Q, _W = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 
+STEP_STATE = ROD_STATE.extended(q=3, omega=3, z=1)
+"""The state of one implicit time step: the static model's $[p, R, n, m]$
+([`ROD_STATE`][]), then the body velocities $q$, $\\omega$ and the stage marker $z$."""
+_STATIC = slice(0, ROD_STATE.size)  # the static model's state within a step's
+_Z = STEP_STATE.offset("z")
+
 
 class _Step(AbstractRobotModel):
     """One implicit time step of a [`DynamicRod`][] or [`DynamicTendonRobot`][] as a
     static shooting problem.
 
-    State $[p, R, n, m, q, \\omega, z]$ (25; $n, m$ spatial): the static model's 18,
-    the body velocities and a stage marker $z$; unknowns, breakpoints, jumps and
-    distal conditions are the static model's. `history` holds $[v_h, u_h, q_h,
+    State $[p, R, n, m, q, \\omega, z]$ (`STEP_STATE`, 25; $n, m$ spatial): the static
+    model's 18, the body velocities and a stage marker $z$; unknowns, breakpoints,
+    jumps and distal conditions are the static model's. `history` holds $[v_h, u_h, q_h,
     \\omega_h]$ at the four RK4 stages of every step of every segment.
 
     RK4 evaluates the vector field twice at each half-node, at two different states,
@@ -352,7 +360,12 @@ class _Step(AbstractRobotModel):
 
     @property
     def num_states(self) -> int:
-        return 25
+        return STEP_STATE.size
+
+    @property
+    def state_layout(self) -> StateLayout:
+        """[`STEP_STATE`][]: the static model's state, then $q$, $\\omega$, $z$."""
+        return STEP_STATE
 
     @property
     def num_unknowns(self) -> int:
@@ -373,15 +386,15 @@ class _Step(AbstractRobotModel):
 
     def initial_state(self, unknowns, q, load):
         y = self.static.initial_state(unknowns, q, load)
-        return jnp.concatenate([y, jnp.zeros(7, y.dtype)])
+        return jnp.concatenate([y, jnp.zeros(STEP_STATE.size - ROD_STATE.size, y.dtype)])
 
     def jump(self, event, s, y, q, load):
         # The marker restarts with every segment.
-        return jnp.concatenate([self.static.jump(event, s, y[:18], q, load), y[18:24],
-                                jnp.zeros(1, y.dtype)])
+        return jnp.concatenate([self.static.jump(event, s, y[_STATIC], q, load),
+                                y[STEP_STATE.span("q", "omega")], jnp.zeros(1, y.dtype)])
 
     def residual(self, y_end, q, load):
-        return self.static.residual(y_end[:18], q, load)
+        return self.static.residual(y_end[_STATIC], q, load)
 
     def residual_scale(self, q, load):
         return self.static.residual_scale(q, load)
@@ -407,7 +420,7 @@ class _Step(AbstractRobotModel):
         return 1 if self.previous is not None else self.static.num_homotopy_paths
 
     def pose(self, y):
-        return y[:3], y[3:12].reshape(3, 3)
+        return STEP_STATE.get(y, "p"), STEP_STATE.get(y, "R", shape=(3, 3))
 
     def default_integrator(self):
         return FixedStep(solver=RK4(), steps_per_segment=self.steps)
@@ -428,15 +441,16 @@ class _Step(AbstractRobotModel):
         return jnp.clip(interval, 0, N - 1), stage, ~half
 
     def _history(self, s, y, segment: Segment):
-        interval, stage, _ = self._slot(s, y[24], segment)
+        interval, stage, _ = self._slot(s, y[_Z], segment)
         return self.history[segment.index, interval, stage]
 
     def kinematics(self, s, y, segment: Segment, h=None):
         """$v, u, q, \\omega$ and their time derivatives at arc length `s` (a stage
         of `segment`'s steps) from the state and the history there (or `h`)."""
         dyn, rod = self.dyn, self.dyn.backbone
-        R = y[3:12].reshape(3, 3)
-        n, m, q, w = y[12:15], y[15:18], y[18:21], y[21:24]
+        R = STEP_STATE.get(y, "R", shape=(3, 3))
+        n, m = STEP_STATE.get(y, "n"), STEP_STATE.get(y, "m")
+        q, w = STEP_STATE.get(y, "q"), STEP_STATE.get(y, "omega")
         if h is None:
             h = self._history(s, y, segment)
         e3 = jnp.array([0.0, 0.0, 1.0], y.dtype)
@@ -460,8 +474,8 @@ class _Step(AbstractRobotModel):
 
     def vector_field(self, s, y, q_act, load, segment: Segment):
         dyn, rod = self.dyn, self.dyn.backbone
-        R = y[3:12].reshape(3, 3)
-        n = y[12:15]
+        R = STEP_STATE.get(y, "R", shape=(3, 3))
+        n = STEP_STATE.get(y, "n")
         v, u, q, w, v_t, u_t, q_t, w_t = self.kinematics(s, y, segment)
         rhoJ = dyn.inertia_per_length
         # d'Alembert's loads per unit length: inertia and drag.
@@ -475,14 +489,14 @@ class _Step(AbstractRobotModel):
             R_s = R @ hat(u)
             n_s = -(load.distributed_force + rod.weight_per_length + f_in)
             m_s = -cross(p_s, n) - load.distributed_moment - l_in
-            base = jnp.concatenate([p_s, R_s.reshape(9), n_s, m_s])
+            base = ROD_STATE.pack(p=p_s, R=R_s.reshape(9), n=n_s, m=m_s)
         else:
             loaded = eqx.tree_at(
                 lambda ld: (ld.distributed_force, ld.distributed_moment), load,
                 (load.distributed_force + f_in, load.distributed_moment + l_in),
             )
-            base = dyn.robot.vector_field(s, y[:18], q_act, loaded, segment)
-        marker = jnp.where(self._slot(s, y[24], segment)[2], 1.0, 0.0).astype(y.dtype)
+            base = dyn.robot.vector_field(s, y[_STATIC], q_act, loaded, segment)
+        marker = jnp.where(self._slot(s, y[_Z], segment)[2], 1.0, 0.0).astype(y.dtype)
         return jnp.concatenate([base, q_s, w_s, marker[None]])
 
 
@@ -518,7 +532,7 @@ def _stage_values(step: _Step, q, load: Load, states):
         # the last step's final-stage history, which the marker of the last step's
         # start selects for its slope), Hermite half-nodes with the history of their
         # first half-node stage.
-        f_end = step.vector_field(e, y[-1].at[24].set(y[-2, 24]), q, load, seg)
+        f_end = step.vector_field(e, y[-1].at[_Z].set(y[-2, _Z]), q, load, seg)
         slopes = jnp.concatenate([k1, f_end[None]])
         mids = 0.5 * (y[:-1] + y[1:]) + 0.125 * h * (slopes[:-1] - slopes[1:])
         ys = jnp.zeros((2 * N + 1, y.shape[1]), y.dtype).at[0::2].set(y).at[1::2].set(mids)
@@ -656,10 +670,6 @@ def min_time_step(dyn: DynamicRod | DynamicTendonRobot, alpha: float = 0.0) -> f
     return (1.5 + alpha) / ((1.0 + alpha) * c0_max)
 
 
-def _is_concrete(x) -> bool:
-    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(x))
-
-
 def _load_schedule(load, times, num) -> Load:
     def broadcast(ld):
         return jax.tree.map(lambda x: jnp.broadcast_to(x, (num, *jnp.shape(x))), ld)
@@ -709,9 +719,9 @@ def _tension_schedule(dyn, tension, initial_tension, times, num):
             f"simulate: tension must be {m} values (constant), an array of shape "
             f"({num}, {m}) (one row per step) or a function of time returning {m} "
             f"values; got shape {qs.shape}")
-    if _is_concrete(q0):
+    if is_concrete(q0):
         robot.check_actuation(q0)
-    if _is_concrete(qs):
+    if is_concrete(qs):
         arr = np.asarray(qs)
         bad = ~np.isfinite(arr) | (arr < 0)
         if bad.any():
@@ -795,7 +805,7 @@ def simulate(
             (loads.point_arc_lengths[0], jnp.zeros((P, 3)), jnp.zeros((P, 3))),
             is_leaf=lambda x: x is None,
         )
-    if P and _is_concrete(loads.point_arc_lengths):
+    if P and is_concrete(loads.point_arc_lengths):
         arcs = np.asarray(loads.point_arc_lengths)
         first = np.asarray(initial_load.point_arc_lengths)
         if not (np.all(arcs == arcs[0]) and np.all(first == arcs[0])):
@@ -816,8 +826,9 @@ def _simulate(dyn, scheme, loads, tensions, initial_load, q0, steps, newton, tim
     def record(step, sol, grid, ys, s_all, load, q):
         kin, ela, pot, lengths = _energies(step, grid, ys, s_all, q, load)
         R = sol.rotation
-        vel = jnp.einsum("nij,nj->ni", R, sol.states[:, 18:21])
-        return (sol.position, R, sol.tip_position, vel, sol.states[0, 12:18], q, lengths,
+        vel = jnp.einsum("nij,nj->ni", R, STEP_STATE.get(sol.states, "q"))
+        base_wrench = sol.states[0, STEP_STATE.span("n", "m")]
+        return (sol.position, R, sol.tip_position, vel, base_wrench, q, lengths,
                 kin, ela, pot, sol.converged, sol.iterations, sol.residual_norm)
 
     out0 = record(static, sol0, grid0, ys0, s_all0, initial_load, q0)

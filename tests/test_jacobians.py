@@ -17,7 +17,6 @@ from jaxtyping import Array, Float
 
 import ctr_jax as ctr
 from ctr_jax import jacobian_json, jacobians, work_conjugate_compliance
-from ctr_jax._core.sensitivity import shoot_propagated
 from ctr_jax.lie import hat, log_se3, make_transform
 
 INTEGRATOR = ctr.FixedStep(steps_per_segment=16)
@@ -316,12 +315,46 @@ def test_tip_jacobian_moving_tip(actuated):
 
 
 def test_shooting_with_propagated_jacobian(actuated):
+    """`PropagatedNewton` is a shooting strategy: the same root as the default
+    `Newton`, through `solve` and `jacobians`, and its own result codes."""
     ref = actuated["propagation"]
     model = _inserted_rod()
     guess = ref.unknowns * 0.9
-    u, stats = eqx.filter_jit(shoot_propagated)(model, Q, ACT_LOAD, guess, INTEGRATOR)
+    solver = ctr.PropagatedNewton()
+    u, stats, y_end = eqx.filter_jit(solver.shoot)(model, Q, ACT_LOAD, guess, INTEGRATOR)
     assert bool(stats.converged), "Newton with B_u from derivative propagation"
+    assert stats.result == ctr.Result.successful
     assert np.allclose(u, ref.unknowns, rtol=1e-8, atol=1e-12)
+    # The distal state it reports is the one at the root.
+    y_ref, _, _ = ctr.integrate(model, INTEGRATOR, u, Q, ACT_LOAD)
+    assert np.allclose(y_end, y_ref, rtol=0.0, atol=1e-14)
+
+    sol = ctr.solve(model, Q, ACT_LOAD, guess=guess, integrator=INTEGRATOR, newton=solver)
+    assert sol.result == ctr.Result.successful
+    assert np.allclose(sol.tip_position, ref.tip_position, rtol=0.0, atol=1e-12)
+
+    J = jacobians(model, Q, ACT_LOAD, guess=guess, integrator=INTEGRATOR, newton=solver)
+    assert np.allclose(J.spatial_jacobian, ref.spatial_jacobian, rtol=1e-7, atol=1e-10)
+    with pytest.warns(DeprecationWarning, match="PropagatedNewton"):
+        old = jacobians(model, Q, ACT_LOAD, guess=guess, integrator=INTEGRATOR,
+                        shooting="propagation")
+    assert np.array_equal(old.spatial_jacobian, J.spatial_jacobian)
+
+    # Without continuation, a budget too small to converge is reported as such.
+    short = ctr.PropagatedNewton(max_total_steps=2)
+    _, stats, _ = eqx.filter_jit(short.shoot)(model, Q, ACT_LOAD, guess, INTEGRATOR)
+    assert not bool(stats.converged)
+    assert stats.result == ctr.Result.max_steps_reached
+
+
+def test_shooting_strategy_is_checked():
+    model = _inserted_rod()
+    with pytest.raises(TypeError, match="shooting strategy"):
+        ctr.solve(model, Q, newton="propagation")
+    with pytest.raises(TypeError, match="shooting strategy"):
+        jacobians(model, Q, newton=None)
+    with pytest.raises(TypeError, match="must be a ctr_jax.Newton"):
+        ctr.solve_batch(model, np.asarray(Q)[None], newton=ctr.PropagatedNewton())
 
 
 # --- the rod: compliance under tip and point loads ---------------------------------------

@@ -544,9 +544,6 @@ def test_command_line(tmp_path, capsys):
 @pytest.mark.parametrize(
     "extra, message",
     [
-        (["--samples", "0"], "--samples 0: must be a positive integer"),
-        (["--samples", "-3"], "--samples -3"),
-        (["--samples", "8", "--chunk-size", "0"], "--chunk-size 0"),
         (["--samples", "8", "--bounds", "0", "1"],
          "--bounds given 1 times; the robot has 0"),
     ],
@@ -558,6 +555,21 @@ def test_command_line_bad_arguments(tmp_path, extra, message):
                   *extra])
     with pytest.raises(CliError, match=message):
         cmd_workspace(args)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--samples", "0"], "argument --samples/-n: 0: must be a positive integer"),
+        (["--samples", "-3"], "argument --samples/-n: -3: must be a positive integer"),
+        (["--samples", "8", "--chunk-size", "0"], "--chunk-size: 0: must be a positive"),
+    ],
+)
+def test_command_line_counts_are_positive(tmp_path, capsys, extra, message):
+    with pytest.raises(SystemExit) as exit_info:  # argparse's own error, status 2
+        parse(["workspace", str(rod_toml(tmp_path)), "--out", str(tmp_path / "o"), *extra])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
 
 
 def test_command_line_unwritable_folder(tmp_path):

@@ -25,9 +25,15 @@ from jaxtyping import Array, Bool, Float
 _TOL = 1e-12
 
 
+def is_concrete(x) -> bool:
+    """Whether `x` (an array or a pytree of them) has a value now: no leaf is being
+    traced under `jit`, `vmap`, …"""
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(x))
+
+
 def concrete(x):
     """`x` as a NumPy array, or `None` while it is being traced."""
-    if isinstance(x, jax.core.Tracer):
+    if not is_concrete(x):
         return None
     return np.asarray(x)
 
@@ -270,4 +276,12 @@ def spec_of(model) -> ActuationSpec:
     return spec
 
 
-__all__ = ["ActuationSpec", "ActuatorGroup", "Rule", "concrete", "numpy_if_concrete", "spec_of"]
+__all__ = [
+    "ActuationSpec",
+    "ActuatorGroup",
+    "Rule",
+    "concrete",
+    "is_concrete",
+    "numpy_if_concrete",
+    "spec_of",
+]

@@ -447,6 +447,7 @@ def solve_batch(
     max_bucket: int = 128,
     min_bucket: int = 4,
     neighbours: bool = True,
+    check: bool = True,
 ) -> BatchSolution:
     """Solve `model` at every row of `q`: thousands of configurations a second.
 
@@ -482,20 +483,29 @@ def solve_batch(
     - `guess`: initial unknowns, shape (N, model.num_unknowns); default the model's
       cold guess.
     - `integrator`, `newton`: as for [`ctr_jax.solve`][] (`newton.tol`,
-      `newton.max_steps`, `newton.max_backtracks` and `newton.continuation` apply).
+      `newton.max_steps`, `newton.max_backtracks` and `newton.continuation` apply;
+      its own batched passes are a [`Newton`][], so `newton` must be one).
     - `devices`, `pass_iterations`, `max_bucket`, `min_bucket`, `neighbours`: see above.
+    - `check`: check that every row of `q` is finite and admissible first (one vmapped
+      `model.is_admissible`); `False` skips it for callers that drew `q` admissible,
+      as [`ctr_jax.workspace.sample`][] does. Shapes and settings are checked always.
 
     **Returns:** a [`BatchSolution`][] of NumPy arrays.
     """
+    if not isinstance(newton, Newton):
+        raise TypeError(
+            "solve_batch runs its own batched damped Newton passes: newton must be a "
+            f"ctr_jax.Newton(...), got a {type(newton).__name__}"
+        )
     q = np.asarray(q, dtype=jnp.result_type(float))
     nq = model.num_actuators
     if q.ndim != 2 or q.shape[1] != nq:
         raise ValueError(
             f"q must have shape (N, {nq}) (one actuation per row), got {q.shape}"
         )
-    if not np.all(np.isfinite(q)):
+    if check and not np.all(np.isfinite(q)):
         raise ValueError("q: every actuation must be finite")
-    if nq and q.shape[0]:
+    if check and nq and q.shape[0]:
         ok = np.asarray(jax.vmap(model.is_admissible)(jnp.asarray(q)))
         if not ok.all():
             row = int(np.flatnonzero(~ok)[0])

@@ -43,7 +43,15 @@ from .._load import Load
 from ..lie import adjoint, inverse_transform, make_transform, spatial_twist_from_pose
 from .integrate import AbstractIntegrator, resolve_integrator
 from .problem import AbstractRobotModel, Segment
-from .shooting import Newton, Result, ShootingStats
+from .shooting import (
+    AbstractShootingSolver,
+    Newton,
+    Result,
+    ShootingStats,
+    factorise,
+    linear_solve,
+    solve_factored,
+)
 
 # --- the parameter vector θ = [q; tip wrench; point wrenches] -------------------------
 
@@ -265,7 +273,8 @@ def eliminate_unknowns(
     pose rows this is $J^s = E_q - E_u B_u^{-1} B_q$ and $C^s = E_w - E_u B_u^{-1} B_w$
     (eqs. 5.8, 5.9; $B_u$ is square, so $B_u^\\dagger = B_u^{-1}$)."""
     n_t = num_parameters
-    K = jnp.linalg.solve(B[:, n_t:], B[:, :n_t])
+    lu = factorise(B[:, n_t:])
+    K = jax.vmap(lambda b: solve_factored(lu, b), in_axes=1, out_axes=1)(B[:, :n_t])
     return V[..., :n_t] - V[..., n_t:] @ K
 
 
@@ -342,8 +351,36 @@ def fixed_arc_length(
 # --- shooting with B_u from derivative propagation ------------------------------------
 
 
+class PropagatedNewton(AbstractShootingSolver):
+    """Damped Newton on $b(y_u) = 0$ with $B_u$ from derivative propagation: a
+    shooting strategy for warm starts (pass it as `newton=` to [`ctr_jax.solve`][] or
+    [`ctr_jax.jacobians`][]).
+
+    Every iteration is one integration of $(y, V_u)$ (eq. 5.15 with the $y_u(0)$
+    columns only), which yields both the residual at the trial point and the $B_u$ for
+    the next direction; a trial that does not decrease the scaled max-norm residual is
+    halved, up to `max_backtracks` times in a row. There is no continuation: from a
+    poor guess it reports [`Result`][]`.stalled` where [`Newton`][] would follow the
+    model's homotopy.
+
+    **Arguments:**
+
+    - `tol`: as for [`Newton`][].
+    - `max_backtracks`: halvings of a trial in a row before it gives up (static).
+    - `max_total_steps`: integrations allowed in all (static).
+    """
+
+    tol: float | None = None
+    max_backtracks: int = eqx.field(static=True, default=8)
+    max_total_steps: int = eqx.field(static=True, default=200)
+
+    def shoot(self, model, q, load, guess, integrator):
+        return _shoot_propagated(model, q, load, guess, integrator, self)
+
+
 class _NewtonState(eqx.Module):
     x: Array  # accepted iterate
+    y: Array  # distal state at x
     dx: Array  # Newton direction at x
     nrm: Array
     x_try: Array
@@ -359,22 +396,16 @@ def shoot_propagated(
     load: Load,
     guess: Unknowns,
     integrator: AbstractIntegrator,
-    newton: Newton = Newton(),
+    newton: AbstractShootingSolver = Newton(),
 ) -> tuple[Unknowns, ShootingStats]:
-    """Damped Newton on $b(y_u) = 0$ with $B_u$ from derivative propagation.
+    """[`PropagatedNewton`][]'s iteration as a function: `(unknowns, ShootingStats)`,
+    `iterations` counting integrations; `newton.tol`, `newton.max_total_steps` and
+    `newton.max_backtracks` are used."""
+    u, stats, _ = _shoot_propagated(model, q, load, guess, integrator, newton)
+    return u, stats
 
-    Every iteration is one integration of $(y, V_u)$ (eq. 5.15 with the $y_u(0)$ columns
-    only), which yields both the residual at the trial point and the $B_u$ for the next
-    direction; a trial that does not decrease the scaled max-norm residual is halved
-    (up to `newton.max_backtracks` times in a row). No continuation: this is the fast
-    path for warm starts; the default solver ([`ctr_jax.solve`][]) falls back to
-    continuation.
 
-    **Arguments:** as for the core's `shoot`; `newton.tol`, `newton.max_total_steps`
-    and `newton.max_backtracks` are used.
-
-    **Returns:** `(unknowns, ShootingStats)`; `iterations` counts integrations.
-    """
+def _shoot_propagated(model, q, load, guess, integrator, newton):
     tol = newton.tolerance(guess.dtype)
     scale = model.residual_scale(q, load)
 
@@ -383,13 +414,14 @@ def shoot_propagated(
         r = pr.residual / scale
         B_u = pr.B / scale[:, None]
         nrm = jnp.where(jnp.all(jnp.isfinite(r)), jnp.max(jnp.abs(r)), jnp.inf)
-        dx = jnp.linalg.solve(B_u, -r)
-        return nrm, jnp.where(jnp.all(jnp.isfinite(dx)), dx, 0.0)
+        dx = linear_solve(B_u, -r)
+        return nrm, jnp.where(jnp.all(jnp.isfinite(dx)), dx, 0.0), pr.y_end
 
-    nrm0, dx0 = evaluate(guess)
+    nrm0, dx0, y0 = evaluate(guess)
     one = jnp.ones((), guess.dtype)
     st = _NewtonState(
         x=guess,
+        y=y0,
         dx=dx0,
         nrm=nrm0,
         x_try=guess + dx0,
@@ -401,9 +433,10 @@ def shoot_propagated(
     min_lam = 0.5**newton.max_backtracks
 
     def body(st):
-        nrm, dx = evaluate(st.x_try)
+        nrm, dx, y = evaluate(st.x_try)
         accept = nrm < (1.0 - 1e-4 * st.lam) * st.nrm
         x = jnp.where(accept, st.x_try, st.x)
+        y = jnp.where(accept, y, st.y)
         new_dx = jnp.where(accept, dx, st.dx)
         new_nrm = jnp.where(accept, nrm, st.nrm)
         lam = jnp.where(accept, one, 0.5 * st.lam)
@@ -412,6 +445,7 @@ def shoot_propagated(
         gave_up = (lam < min_lam) | (it >= newton.max_total_steps)
         return _NewtonState(
             x=x,
+            y=y,
             dx=new_dx,
             nrm=new_nrm,
             x_try=x + lam * new_dx,
@@ -427,11 +461,12 @@ def shoot_propagated(
         converged=st.converged, residual_norm=st.nrm, iterations=st.it,
         result=Result.where(st.converged, Result.successful, Result.where(
             stalled, Result.stalled, Result.max_steps_reached)),
-    )
+    ), st.y
 
 
 __all__ = [
     "Propagated",
+    "PropagatedNewton",
     "body_from_spatial",
     "eliminate_unknowns",
     "fixed_arc_length",

@@ -1,9 +1,12 @@
 """Shooting: damped Newton on the distal residual, continuation when it fails, and
 implicit differentiation at the solution."""
 
+import abc
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
 from jaxtyping import Array, Bool, Float, Int
 
 from .._custom_types import Actuation, Unknowns
@@ -12,8 +15,49 @@ from .integrate import AbstractIntegrator, FixedStep, integrate
 from .problem import AbstractRobotModel
 
 
-class Newton(eqx.Module):
-    """Damped Newton settings for the shooting problem.
+class AbstractShootingSolver(eqx.Module):
+    """How the shooting problem $b(y_u(0)) = 0$ is solved: the strategy that
+    [`ctr_jax.solve`][], [`ctr_jax.jacobians`][] and everything built on them take as
+    their `newton` argument.
+
+    Implementations: [`Newton`][] (damped Newton with a chord correction and
+    continuation along the model's homotopy; the default) and [`PropagatedNewton`][]
+    (Newton with $B_u$ from derivative propagation, no continuation: for warm starts).
+    A new strategy subclasses this and implements [`shoot`][ctr_jax.AbstractShootingSolver.shoot].
+
+    Every strategy has `tol` (the convergence threshold on the largest entry of the
+    scaled residual `residual / model.residual_scale`; `None`: 1e-10 in float64, 1e-4
+    in float32), `max_backtracks` (halvings of a step in the line search) and
+    `max_total_steps` (its iteration budget).
+    """
+
+    tol: eqx.AbstractVar[float | None]
+    max_backtracks: eqx.AbstractVar[int]
+    max_total_steps: eqx.AbstractVar[int]
+
+    def tolerance(self, dtype) -> float:
+        """`tol`, or its default for `dtype`."""
+        if self.tol is not None:
+            return self.tol
+        return 1e-10 if jnp.finfo(dtype).bits == 64 else 1e-4
+
+    @abc.abstractmethod
+    def shoot(
+        self,
+        model: AbstractRobotModel,
+        q: Actuation,
+        load: Load,
+        guess: Unknowns,
+        integrator: AbstractIntegrator,
+    ) -> tuple[Unknowns, "ShootingStats", Array]:
+        """Find $y_u(0)$ with $b = 0$ from `guess`: `(unknowns, stats, distal state)`.
+
+        Runs under `jit` and `vmap`; not differentiated itself (the callers add
+        implicit derivatives at the root)."""
+
+
+class Newton(AbstractShootingSolver):
+    """Damped Newton settings for the shooting problem (the default strategy).
 
     Each iteration: the Jacobian and residual from one forward-mode pass, a
     backtracking line search on the max-norm of the scaled residual and, once a step has
@@ -41,10 +85,8 @@ class Newton(eqx.Module):
     continuation: bool = eqx.field(static=True, default=True)
     max_total_steps: int = eqx.field(static=True, default=200)
 
-    def tolerance(self, dtype) -> float:
-        if self.tol is not None:
-            return self.tol
-        return 1e-10 if jnp.finfo(dtype).bits == 64 else 1e-4
+    def shoot(self, model, q, load, guess, integrator):
+        return shoot(model, q, load, guess, integrator, self)
 
 
 class Result(eqx.Enumeration):
@@ -72,6 +114,37 @@ class ShootingStats(eqx.Module):
     residual_norm: Float[Array, ""]
     iterations: Int[Array, ""]
     result: Result
+
+
+# --- linear solves ---------------------------------------------------------------------
+
+_LU = lx.LU()
+
+
+def factorise(matrix: Float[Array, "n n"]):
+    """LU factors of a square matrix for several solves ([`solve_factored`][]), by
+    lineax's `LU`. The shooting Jacobians are small (2 to 7 unknowns) and dense; a
+    singular one gives non-finite solutions, which the callers reject."""
+    return _LU.init(lx.MatrixLinearOperator(matrix), {})
+
+
+def solve_factored(factors, b: Float[Array, " n"]) -> Float[Array, " n"]:
+    """$A^{-1} b$ from [`factorise`][]'s factors (differentiable, batches under vmap).
+
+    The optimised program of a solve is the same as with `jax.scipy.linalg.lu_factor`
+    and `lu_solve` called directly (compared for the cantilever, Table 5.1 and the
+    tendon prototype with debug information stripped); `benchmarks/linear_solves.py`
+    times both. The solver's `compute`, not `lineax.linear_solve`: the latter's tangent solves raise
+    an error on non-finite input, where a failed solve must stay NaN under
+    differentiation (a calibration loss masks failed experiments; a test checks it).
+    The solve itself is the same LU either way."""
+    solution, _, _ = _LU.compute(factors, b, {})
+    return solution
+
+
+def linear_solve(matrix: Float[Array, "n n"], b: Float[Array, " n"]) -> Float[Array, " n"]:
+    """$A^{-1} b$ by LU (lineax)."""
+    return solve_factored(factorise(matrix), b)
 
 
 def _scaled_residual(model, integrator, q, load):
@@ -116,10 +189,10 @@ def _newton_step(fn, x, max_backtracks, tol):
     runs. Returns (x_new, norm at x_new, distal state at x_new, norm at x, progressed)."""
     J, (r, y) = jax.jacfwd(lambda u: (lambda out: (out[0], out))(fn(u)), has_aux=True)(x)
     nrm = _norm(r)
-    lu = jax.scipy.linalg.lu_factor(J)
+    lu = factorise(J)
 
     def newton_direction(res):
-        d = jax.scipy.linalg.lu_solve(lu, -res)
+        d = solve_factored(lu, -res)
         return jnp.where(jnp.all(jnp.isfinite(d)), d, 0.0)
 
     def body(t):
@@ -362,7 +435,7 @@ def _implicit_jvp(primals, tangents, *, residual):
     _, t_problem = tangents
     _, db = jvp_with_zero_tangents(lambda p: residual(unknowns, p), problem, t_problem)
     B_u = jax.jacfwd(lambda u: residual(u, problem))(unknowns)
-    return unknowns, -jnp.linalg.solve(B_u, db)
+    return unknowns, -linear_solve(B_u, db)
 
 
 def implicit_unknowns(model, q, load, unknowns, integrator):
@@ -376,4 +449,15 @@ def implicit_unknowns(model, q, load, unknowns, integrator):
     return _implicit(jax.lax.stop_gradient(unknowns), (model, q, load), residual=residual)
 
 
-__all__ = ["Newton", "Result", "ShootingStats", "shoot", "implicit_unknowns", "FixedStep"]
+__all__ = [
+    "AbstractShootingSolver",
+    "FixedStep",
+    "Newton",
+    "Result",
+    "ShootingStats",
+    "factorise",
+    "implicit_unknowns",
+    "linear_solve",
+    "shoot",
+    "solve_factored",
+]

@@ -9,9 +9,16 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .._load import Load
+from .actuation import is_concrete
 from .integrate import AbstractIntegrator, ModelDefault, integrate
 from .problem import AbstractRobotModel
-from .shooting import Newton, Result, implicit_unknowns, jvp_with_zero_tangents, shoot
+from .shooting import (
+    AbstractShootingSolver,
+    Newton,
+    Result,
+    implicit_unknowns,
+    jvp_with_zero_tangents,
+)
 
 
 class Solution(eqx.Module):
@@ -31,6 +38,7 @@ class Solution(eqx.Module):
     - `rotation`: material frames, shape (nodes, 3, 3).
     - `tip_position`, `tip_rotation`: the distal end's pose.
     - `unknowns`: $y_u(0)$ found by shooting.
+    - `q`: the actuation solved for (the model's rest actuation where none was given).
     - `converged`, `residual_norm` (scaled, dimensionless), `iterations`.
     - `result`: how the solve ended, a [`Result`][]: `Result.successful`, `stalled`,
       `max_steps_reached` or `continuation_exhausted` (`sol.result ==
@@ -44,6 +52,7 @@ class Solution(eqx.Module):
     tip_position: Float[Array, "3"]
     tip_rotation: Float[Array, "3 3"]
     unknowns: Float[Array, " unknowns"]
+    q: Float[Array, " actuation"]
     converged: Bool[Array, ""]
     residual_norm: Float[Array, ""]
     iterations: Int[Array, ""]
@@ -81,9 +90,6 @@ DEFAULT_INTEGRATOR = ModelDefault()
 DEFAULT_NEWTON = Newton()
 
 
-def _is_concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
-
 
 def check_inputs(model: AbstractRobotModel, q=None, load=None, guess=None) -> None:
     """The checks every public entry point makes before solving: raise `ValueError`
@@ -110,21 +116,21 @@ def check_inputs(model: AbstractRobotModel, q=None, load=None, guess=None) -> No
                 f"q must have shape ({nq},), one value per actuator of the {name}; got "
                 f"shape {shape} (nothing is broadcast)"
             )
-        if nq and _is_concrete(q):
+        if nq and is_concrete(q):
             # Through the class: `model.check_actuation` builds an equinox bound-method
             # module on every access (~0.1-0.2 ms, most of this check's cost).
             type(model).check_actuation(model, q)
     if load is not None and not all(
-        not _is_concrete(x) or np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(load)
+        not is_concrete(x) or np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(load)
     ):
         for field in dataclasses.fields(load):
             value = getattr(load, field.name)
-            if _is_concrete(value) and not np.all(np.isfinite(np.asarray(value))):
+            if is_concrete(value) and not np.all(np.isfinite(np.asarray(value))):
                 raise ValueError(
                     f"load.{field.name} = {np.asarray(value).tolist()}: must be finite"
                 )
-    if (load is not None and load.num_point_loads and _is_concrete(load.point_arc_lengths)
-            and (nq == 0 or q is None or _is_concrete(q))):
+    if (load is not None and load.num_point_loads and is_concrete(load.point_arc_lengths)
+            and (nq == 0 or q is None or is_concrete(q))):
         # Point loads must lie on the robot (a load beyond the tip would make the
         # integration run backwards): its length at this actuation, without them.
         qq = model.default_actuation() if (nq == 0 or q is None) else jnp.asarray(q, float)
@@ -139,7 +145,7 @@ def check_inputs(model: AbstractRobotModel, q=None, load=None, guess=None) -> No
         nu = model.num_unknowns
         if tuple(jnp.shape(guess)) != (nu,):
             raise ValueError(f"guess must have shape ({nu},), got {tuple(jnp.shape(guess))}")
-        if _is_concrete(guess) and not np.all(np.isfinite(np.asarray(guess))):
+        if is_concrete(guess) and not np.all(np.isfinite(np.asarray(guess))):
             raise ValueError(f"guess = {np.asarray(guess).tolist()}: must be finite")
 
 
@@ -150,7 +156,7 @@ def solve(
     *,
     guess: Float[Array, " unknowns"] | None = None,
     integrator: AbstractIntegrator = DEFAULT_INTEGRATOR,
-    newton: Newton = DEFAULT_NEWTON,
+    newton: AbstractShootingSolver = DEFAULT_NEWTON,
     throw: bool = False,
     dense: bool = True,
     check: bool = True,
@@ -166,7 +172,10 @@ def solve(
       start); default: the model's cold-start guess.
     - `integrator`: [`FixedStep`][] or [`Adaptive`][]; default the model's own
       choice (`model.default_integrator()`, [`ModelDefault`][]).
-    - `newton`: [`Newton`][] settings (tolerance, iterations, continuation).
+    - `newton`: the shooting strategy, an [`AbstractShootingSolver`][]:
+      [`Newton`][] (default; its settings: tolerance, iterations, continuation) or
+      [`PropagatedNewton`][] (Newton with $B_u$ from derivative propagation, no
+      continuation; for warm starts).
     - `throw`: raise a runtime error when the solve does not converge. Under `jax.vmap`
       keep it `False` (the default) and read `converged` per element.
     - `dense`: return the solution at every integration node (default) or, with
@@ -184,6 +193,11 @@ def solve(
     Raises `ValueError` (`TypeError` for a load that is not a [`Load`][]) for a `q` of
     the wrong shape or an inadmissible concrete one, a non-finite load or guess.
     """
+    if not isinstance(newton, AbstractShootingSolver):
+        raise TypeError(
+            "newton must be a shooting strategy, ctr_jax.Newton(...) or "
+            f"ctr_jax.PropagatedNewton(...); got a {type(newton).__name__}"
+        )
     if check:
         check_inputs(model, q, load, guess)
     return _solve(model, q, load, guess=guess, integrator=integrator, newton=newton,
@@ -204,7 +218,7 @@ def _solve(model, q, load, *, guess, integrator, newton, throw, dense) -> Soluti
         lambda x: jax.lax.stop_gradient(x) if eqx.is_array(x) else x,
         (model, q, load, guess),
     )
-    unknowns, stats, y_end = shoot(m0, q0, l0, g0, integrator, newton)
+    unknowns, stats, y_end = newton.shoot(m0, q0, l0, g0, integrator)
     unknowns = implicit_unknowns(model, q, load, unknowns, integrator)
     if dense:
         _, s, states = integrate(model, integrator, unknowns, q, load, dense=True)
@@ -235,6 +249,7 @@ def _solve(model, q, load, *, guess, integrator, newton, throw, dense) -> Soluti
         tip_position=nan_unless_ok(position[-1]),
         tip_rotation=nan_unless_ok(rotation[-1]),
         unknowns=unknowns,
+        q=q,
         converged=ok,
         residual_norm=stats.residual_norm,
         iterations=stats.iterations,

@@ -107,8 +107,14 @@ def draw_actuations(
     samples = _check_samples(samples)
     if scheme not in SCHEMES:
         raise ValueError(f"scheme must be one of {', '.join(SCHEMES)}; got {scheme!r}")
+    return _draw(model, samples, scheme, seed, *resolve_bounds(model, bounds))
+
+
+def _draw(model, samples: int, scheme: str, seed: int, lo, hi, user: bool) -> np.ndarray:
+    """[`draw_actuations`][] with its arguments already checked and the bounds
+    resolved ([`resolve_bounds`][]), for [`ctr_jax.workspace.sample`][], which checks
+    them once for the whole run."""
     n = model.num_actuators
-    lo, hi, user = resolve_bounds(model, bounds)
     dtype = jnp.result_type(float)
     if n == 0:
         return np.zeros((samples, 0))

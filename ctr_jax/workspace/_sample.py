@@ -16,7 +16,7 @@ from .._core.problem import AbstractRobotModel
 from .._core.shooting import Newton
 from .._core.solve import DEFAULT_INTEGRATOR, DEFAULT_NEWTON
 from .._load import Load
-from ._draw import _check_samples, draw_actuations, resolve_bounds
+from ._draw import _check_samples, _draw, resolve_bounds
 from ._plot import _robot_title, plot_workspace
 from ._progress import Progress
 from ._sequences import SCHEMES
@@ -66,7 +66,7 @@ class _Run:
         _, _, q = self.chunk_actuations(k)
         sol = solve_batch(self.model, q, self.load, integrator=self.integrator,
                           newton=self.newton, devices=self.devices,
-                          min_bucket=self.min_bucket)
+                          min_bucket=self.min_bucket, check=False)
         return {name: np.array(getattr(sol, name)) for name in _RESULT_FIELDS}
 
     def run(self, todo: list[int]) -> None:
@@ -165,7 +165,8 @@ def sample(
     mesh = _mesh(devices)
     num_devices = mesh.devices.size
     lo, hi, user_bounds = resolve_bounds(model, bounds)
-    actuations = draw_actuations(model, samples, scheme=scheme, seed=seed, bounds=bounds)
+    # Every input is checked once, above; the draw and the chunks' solves check nothing.
+    actuations = _draw(model, samples, scheme, seed, lo, hi, user_bounds)
     num = actuations.shape[0]
     if num == 0:
         raise ValueError(
