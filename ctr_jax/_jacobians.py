@@ -43,7 +43,13 @@ from ._core.sensitivity import (
     spatial_twists,
     unpack_parameters,
 )
-from ._core.shooting import AbstractShootingSolver, Newton, Result, implicit_unknowns
+from ._core.shooting import (
+    AbstractShootingSolver,
+    Newton,
+    Result,
+    check_shooting_solver,
+    implicit_unknowns,
+)
 from ._load import Load
 from .lie import hat
 
@@ -517,11 +523,7 @@ def jacobians(
 def _shooting_solver(newton, shooting) -> AbstractShootingSolver:
     """The strategy that solves the configuration, from `jacobians`' `newton` and its
     deprecated `shooting` string."""
-    if not isinstance(newton, AbstractShootingSolver):
-        raise TypeError(
-            "newton must be a shooting strategy, ctr_jax.Newton(...) or "
-            f"ctr_jax.PropagatedNewton(...); got a {type(newton).__name__}"
-        )
+    check_shooting_solver(newton)
     if shooting is None:
         return newton
     if shooting not in ("default", "propagation"):

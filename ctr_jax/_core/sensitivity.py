@@ -45,7 +45,6 @@ from .integrate import AbstractIntegrator, resolve_integrator
 from .problem import AbstractRobotModel, Segment
 from .shooting import (
     AbstractShootingSolver,
-    Newton,
     Result,
     ShootingStats,
     factorise,
@@ -390,21 +389,6 @@ class _NewtonState(eqx.Module):
     converged: Array
 
 
-def shoot_propagated(
-    model: AbstractRobotModel,
-    q: Actuation,
-    load: Load,
-    guess: Unknowns,
-    integrator: AbstractIntegrator,
-    newton: AbstractShootingSolver = Newton(),
-) -> tuple[Unknowns, ShootingStats]:
-    """[`PropagatedNewton`][]'s iteration as a function: `(unknowns, ShootingStats)`,
-    `iterations` counting integrations; `newton.tol`, `newton.max_total_steps` and
-    `newton.max_backtracks` are used."""
-    u, stats, _ = _shoot_propagated(model, q, load, guess, integrator, newton)
-    return u, stats
-
-
 def _shoot_propagated(model, q, load, guess, integrator, newton):
     tol = newton.tolerance(guess.dtype)
     scale = model.residual_scale(q, load)
@@ -475,7 +459,6 @@ __all__ = [
     "num_parameters",
     "pack_parameters",
     "propagate",
-    "shoot_propagated",
     "spatial_twists",
     "unpack_parameters",
 ]

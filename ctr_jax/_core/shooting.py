@@ -56,6 +56,16 @@ class AbstractShootingSolver(eqx.Module):
         implicit derivatives at the root)."""
 
 
+def check_shooting_solver(newton) -> None:
+    """Raise `TypeError` unless `newton` is an [`AbstractShootingSolver`][] (the check
+    of every entry point that takes one)."""
+    if not isinstance(newton, AbstractShootingSolver):
+        raise TypeError(
+            "newton must be a shooting strategy, ctr_jax.Newton(...) or "
+            f"ctr_jax.PropagatedNewton(...); got a {type(newton).__name__}"
+        )
+
+
 class Newton(AbstractShootingSolver):
     """Damped Newton settings for the shooting problem (the default strategy).
 
@@ -455,6 +465,7 @@ __all__ = [
     "Newton",
     "Result",
     "ShootingStats",
+    "check_shooting_solver",
     "factorise",
     "implicit_unknowns",
     "linear_solve",

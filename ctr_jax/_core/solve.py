@@ -16,6 +16,7 @@ from .shooting import (
     AbstractShootingSolver,
     Newton,
     Result,
+    check_shooting_solver,
     implicit_unknowns,
     jvp_with_zero_tangents,
 )
@@ -193,11 +194,7 @@ def solve(
     Raises `ValueError` (`TypeError` for a load that is not a [`Load`][]) for a `q` of
     the wrong shape or an inadmissible concrete one, a non-finite load or guess.
     """
-    if not isinstance(newton, AbstractShootingSolver):
-        raise TypeError(
-            "newton must be a shooting strategy, ctr_jax.Newton(...) or "
-            f"ctr_jax.PropagatedNewton(...); got a {type(newton).__name__}"
-        )
+    check_shooting_solver(newton)
     if check:
         check_inputs(model, q, load, guess)
     return _solve(model, q, load, guess=guess, integrator=integrator, newton=newton,

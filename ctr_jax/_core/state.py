@@ -165,17 +165,18 @@ class StateLayout:
     def set(self, y, **blocks):
         """`y` with the named blocks set to the given values
         (`y.at[..., slice].set(value)`, in the order given)."""
-        self._check_blocks(blocks, "set", broadcast=True)
-        for name, value in blocks.items():
-            y = y.at[..., self.slice(name)].set(value)
-        return y
+        return self._scatter(y, blocks, "set")
 
     def add(self, y, **blocks):
         """`y` with the given values added to the named blocks
         (`y.at[..., slice].add(value)`, in the order given)."""
-        self._check_blocks(blocks, "add", broadcast=True)
+        return self._scatter(y, blocks, "add")
+
+    def _scatter(self, y, blocks, what):
+        """`y.at[..., slice].set` or `.add` of each block in turn (`what`)."""
+        self._check_blocks(blocks, what, broadcast=True)
         for name, value in blocks.items():
-            y = y.at[..., self.slice(name)].add(value)
+            y = getattr(y.at[..., self.slice(name)], what)(value)
         return y
 
     def replace(self, y, **blocks):
