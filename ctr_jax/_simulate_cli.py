@@ -15,6 +15,7 @@ largest tip excursion) and, with `--animate`, `simulate.gif`.
 """
 
 import csv
+import dataclasses
 import json
 import math
 import sys
@@ -190,6 +191,7 @@ def cmd_simulate(args) -> int:
     import jax.numpy as jnp
     import numpy as np
 
+    from ._core.shooting import Result
     from ._load import Load
     from .cli import EXIT_NOT_CONVERGED, EXIT_OK, CliError, _check_writable, _load_model
     from .dynamics import simulate
@@ -230,7 +232,8 @@ def cmd_simulate(args) -> int:
     except ValueError as e:
         raise CliError(str(e)) from None
     wall = time.perf_counter() - start
-    tr_np = {k: np.asarray(v) for k, v in tr._asdict().items()}
+    tr_np = {f.name: np.asarray(getattr(tr, f.name)) for f in dataclasses.fields(tr)
+             if f.name != "result"}
     total_energy = np.asarray(tr.total_energy)
     np.savez_compressed(out / "trajectory.npz", **tr_np, total_energy=total_energy)
     m = model.num_actuators
@@ -277,8 +280,9 @@ def cmd_simulate(args) -> int:
           f"{1e3 * excursion:.4g} mm; wrote {', '.join(str(out / n) for n in names)}")
     if not conv.all():
         k = int(np.argmax(~conv))
-        print(f"ctr-jax: the step at t = {tr_np['t'][k]:g} s did not converge (and the motion "
-              "ends there; later rows are NaN): try a larger --dt, a ramp in --schedule "
-              "instead of a sudden step, or more --steps", file=sys.stderr)
+        why = Result[jax.tree.map(lambda r: r[k], tr.result)]
+        print(f"ctr-jax: the step at t = {tr_np['t'][k]:g} s did not converge ({why}; the "
+              "motion ends there and later rows are NaN): try a larger --dt, a ramp in "
+              "--schedule instead of a sudden step, or more --steps", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     return EXIT_OK

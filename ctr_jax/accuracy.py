@@ -39,11 +39,9 @@ solver). [`choose_steps`][] and the accuracy benchmark use it; its arithmetic an
 speed are those of `FixedStep(solver, n)`.
 """
 
-import dataclasses
 import math
 import warnings
 from collections.abc import Sequence
-from typing import NamedTuple
 
 import diffrax
 import equinox as eqx
@@ -401,8 +399,7 @@ def sweep_tips(
     return dict(sorted(out.items()))
 
 
-@dataclasses.dataclass(frozen=True)
-class StepTable:
+class StepTable(eqx.Module):
     """Error estimates of every candidate step count, over a set of actuations.
 
     **Fields:**
@@ -467,14 +464,21 @@ class StepTable:
         return "\n".join(lines)
 
 
-class StepChoice(NamedTuple):
-    """The result of [`choose_steps`][]: `steps, table = choose_steps(...)`.
+class StepChoice(eqx.Module):
+    """The result of [`choose_steps`][]: `choice.steps`, `choice.table`.
 
     **Fields:** `steps`, the chosen steps per segment; `table`, the [`StepTable`][].
     """
 
     steps: int
     table: StepTable
+
+    def __iter__(self):
+        # Unpacking `steps, table = choose_steps(...)` (this was a named tuple).
+        warnings.warn(
+            "unpacking a StepChoice is deprecated: use choice.steps and choice.table",
+            DeprecationWarning, stacklevel=2)
+        return iter((self.steps, self.table))
 
     def integrator(self, solver: diffrax.AbstractSolver | None = None) -> FixedStep:
         """`ctr_jax.FixedStep` with the chosen step count (and the solver it was chosen

@@ -881,3 +881,27 @@ def fit_nelder_mead(
         reached_target=reached,
         history=np.asarray(history),
     )
+
+
+__all__ = [
+    "AbstractTransform",
+    "backbone_at",
+    "Bounded",
+    "CalibrationResult",
+    "CSV_COLUMNS",
+    "Experiments",
+    "fit",
+    "fit_least_squares",
+    "fit_nelder_mead",
+    "FreeParameter",
+    "load_experiments",
+    "make_loss",
+    "NelderMeadResult",
+    "Offset",
+    "Positive",
+    "predict_experiments",
+    "RotationOffset",
+    "save_experiments",
+    "SharedScale",
+    "synthetic_experiments",
+]

@@ -47,7 +47,7 @@ would lift it.
 
 import math
 from collections.abc import Callable
-from typing import ClassVar, NamedTuple
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -58,7 +58,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._core.actuation import is_concrete
 from ._core.integrate import RK4, FixedStep
 from ._core.problem import AbstractRobotModel, Segment
-from ._core.shooting import Newton
+from ._core.shooting import Newton, Result
 from ._core.solve import solve
 from ._core.state import StateLayout
 from ._load import Load
@@ -548,7 +548,7 @@ def _stage_values(step: _Step, q, load: Load, states):
     return jax.vmap(one)(jnp.arange(segments), b[:-1], b[1:], nodes)
 
 
-class Trajectory(NamedTuple):
+class Trajectory(eqx.Module):
     """A simulated motion.
 
     **Fields:** `t` (K + 1,) times (s), `t[0] = 0` the initial static state;
@@ -562,8 +562,8 @@ class Trajectory(NamedTuple):
     robot's weight, the distributed, point and tip forces; not of moments) plus
     $\\sum_i \\tau_i \\ell_i$, the tensions' (conserved with the energy by the coupled
     model under constant tensions; the point-moment model is not conservative);
-    `converged`, `iterations` and `residual_norm` (scaled, as in [`Solution`][])
-    (K + 1,) per time step."""
+    `converged`, `iterations`, `residual_norm` (scaled, as in [`Solution`][]) and
+    `result` (a [`Result`][]: how the step's shooting ended) (K + 1,) per time step."""
 
     t: Float[Array, " K"]
     s: Float[Array, " N"]
@@ -580,6 +580,7 @@ class Trajectory(NamedTuple):
     converged: Bool[Array, " K"]
     iterations: Int[Array, " K"]
     residual_norm: Float[Array, " K"]
+    result: Result
 
     @property
     def total_energy(self):
@@ -829,7 +830,7 @@ def _simulate(dyn, scheme, loads, tensions, initial_load, q0, steps, newton, tim
         vel = jnp.einsum("nij,nj->ni", R, STEP_STATE.get(sol.states, "q"))
         base_wrench = sol.states[0, STEP_STATE.span("n", "m")]
         return (sol.position, R, sol.tip_position, vel, base_wrench, q, lengths,
-                kin, ela, pot, sol.converged, sol.iterations, sol.residual_norm)
+                kin, ela, pot, sol.converged, sol.iterations, sol.residual_norm, sol.result)
 
     out0 = record(static, sol0, grid0, ys0, s_all0, initial_load, q0)
 

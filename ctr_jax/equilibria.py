@@ -10,7 +10,6 @@ Written against the core's interface ([`solve`][] with `guess=`), so it works fo
 model, not only concentric-tube robots.
 """
 
-from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -19,7 +18,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ._core.integrate import AbstractIntegrator, batched_integrator, resolve_integrator
-from ._core.shooting import Newton
+from ._core.shooting import Newton, Result
 from ._core.solve import DEFAULT_INTEGRATOR, Solution, check_inputs, solve
 from ._load import Load
 
@@ -27,7 +26,7 @@ from ._load import Load
 LOCAL_NEWTON = Newton(max_steps=40, continuation=False, max_total_steps=40)
 
 
-class Equilibria(NamedTuple):
+class Equilibria(eqx.Module):
     """The distinct equilibria of one configuration.
 
     **Fields:** `solutions`: a [`Solution`][] whose fields have a leading axis, one entry
@@ -41,6 +40,12 @@ class Equilibria(NamedTuple):
     residual_norm: Float[Array, " M"]
     count: int
     stability: tuple = ()
+
+    @property
+    def result(self) -> Result:
+        """How each equilibrium's solve ended (`solutions.result`; all
+        `Result.successful`, since only converged roots are kept)."""
+        return self.solutions.result
 
     @property
     def stable(self) -> list[int]:
@@ -179,7 +184,8 @@ def find_equilibria(
         from .stability import stability_of_roots
 
         classes = tuple(stability_of_roots(model, q, load, unique.unknowns, integrator))
-    return Equilibria(unique, unique.residual_norm, len(keep), classes)
+    return Equilibria(solutions=unique, residual_norm=unique.residual_norm, count=len(keep),
+                      stability=classes)
 
 
 def _continue_in_load(model, q, load, unknowns, integrator, newton, steps):
@@ -195,14 +201,15 @@ def _continue_in_load(model, q, load, unknowns, integrator, newton, steps):
     return u[np.flatnonzero(alive)]
 
 
-class PathResult(NamedTuple):
+class PathResult(eqx.Module):
     """A followed equilibrium branch.
 
     **Fields:**
 
     - `actuations`: the path, shape (K, num_actuators).
     - `unknowns`, `tip_position`: per step, shapes (K, num_unknowns) and (K, 3).
-    - `converged`: the step has a solution (after a snap, on the new branch).
+    - `converged`: the step has a solution (after a snap, on the new branch);
+      `result` (a [`Result`][] per step) says how each step's solve ended.
     - `on_branch`: the warm-started local Newton stayed on the followed branch.
     - `snapped`: the followed branch disappeared at this step (the robot snaps);
       `snap_indices` lists those steps.
@@ -217,6 +224,11 @@ class PathResult(NamedTuple):
     snapped: Bool[Array, " K"]
     snap_indices: list
     solutions: Solution
+
+    @property
+    def result(self) -> Result:
+        """How each step's solve ended (`solutions.result`)."""
+        return self.solutions.result
 
 
 def follow_path(
@@ -286,14 +298,14 @@ def follow_path(
             prev = sol
     snapped = np.asarray(snaps)
     return PathResult(
-        qs,
-        jnp.stack(us),
-        jnp.stack(tips),
-        jnp.asarray(conv),
-        jnp.asarray(onb),
-        jnp.asarray(snapped),
-        [int(i) for i in np.nonzero(snapped)[0]],
-        jax.tree.map(lambda *x: jnp.stack(x), *sols),
+        actuations=qs,
+        unknowns=jnp.stack(us),
+        tip_position=jnp.stack(tips),
+        converged=jnp.asarray(conv),
+        on_branch=jnp.asarray(onb),
+        snapped=jnp.asarray(snapped),
+        snap_indices=[int(i) for i in np.nonzero(snapped)[0]],
+        solutions=jax.tree.map(lambda *x: jnp.stack(x), *sols),
     )
 
 

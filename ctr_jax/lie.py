@@ -262,3 +262,29 @@ def rotation_tangents(R, dR, frame: str = "spatial"):
     else:
         raise ValueError(f"frame must be 'spatial' or 'body', got {frame!r}")
     return jnp.stack([W[..., 2, 1, :], W[..., 0, 2, :], W[..., 1, 0, :]], axis=-2)
+
+
+__all__ = [
+    "adjoint",
+    "body_twist",
+    "cross",
+    "euler_xyz",
+    "exp_se3",
+    "exp_so3",
+    "hat",
+    "hat6",
+    "inverse_transform",
+    "log_se3",
+    "log_so3",
+    "make_transform",
+    "rot_z",
+    "rotation_tangents",
+    "spatial_twist",
+    "spatial_twist_from_pose",
+    "times",
+    "times_hat",
+    "times_hat_rows",
+    "transpose_times",
+    "vee",
+    "vee6",
+]

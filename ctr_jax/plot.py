@@ -199,7 +199,8 @@ def plot_tip_trace(trajectory, path=None, *, title=None):
     """The tip's coordinates against time (one panel each) and, below, the inputs: the
     tendon tensions of a tendon robot, and the kinetic energy.
 
-    **Arguments:** `trajectory`, a [`Trajectory`][] from [`ctr_jax.dynamics.simulate`][];
+    **Arguments:** `trajectory`, a [`Trajectory`][ctr_jax.dynamics.Trajectory] from
+    [`ctr_jax.dynamics.simulate`][];
     `path`, where to write the figure (PNG, PDF or SVG); `title`.
 
     **Returns:** the matplotlib figure.
@@ -278,3 +279,13 @@ def animate_trajectory(trajectory, path, *, frames: int = 40, title=None):
     anim.save(str(path), writer=PillowWriter(fps=fps))
     plt.close(fig)
     return path
+
+
+__all__ = [
+    "animate_track",
+    "animate_trajectory",
+    "draw_track",
+    "plot_solution",
+    "plot_tip_trace",
+    "plot_track",
+]

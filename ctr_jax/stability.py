@@ -37,8 +37,6 @@ the determinant's sign and is missed, so `index` is then short by two (its parit
 the tip part, are still right).
 """
 
-from typing import NamedTuple
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -51,7 +49,7 @@ from ._load import Load
 STABLE, UNSTABLE, MARGINAL = "stable", "unstable", "marginal"
 
 
-class Stability(NamedTuple):
+class Stability(eqx.Module):
     """The stability of one equilibrium.
 
     **Fields:**

@@ -75,7 +75,11 @@ def test_traced_step_count_is_fixed_step(estimate):
 
 @pytest.mark.parametrize("tol", [1e-5, 2e-6])
 def test_choose_steps_meets_tol_and_is_minimal(reference, tol):
-    steps, table = accuracy.choose_steps(ROBOT, None, LOAD, tol=tol)
+    choice = accuracy.choose_steps(ROBOT, None, LOAD, tol=tol)
+    steps, table = choice.steps, choice.table
+    with pytest.warns(DeprecationWarning, match="unpacking a StepChoice"):
+        old_steps, old_table = choice
+    assert old_steps == steps and old_table is table
     assert steps in accuracy.DEFAULT_CANDIDATES
     assert table.candidates == accuracy.DEFAULT_CANDIDATES and table.chosen == steps
     previous = accuracy.DEFAULT_CANDIDATES[accuracy.DEFAULT_CANDIDATES.index(steps) - 1]

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ctr_jax import FixedStep, Load, analytic, solve
+from ctr_jax import FixedStep, Load, Result, analytic, solve
 from ctr_jax.equilibria import find_equilibria, follow_path
 from ctr_jax.robot_files import load_robot
 
@@ -152,3 +152,4 @@ def test_rotation_paths_reach_both_branches_and_snap():
     snap_deg = np.degrees(-angles[path.snap_indices[0]])
     assert 180.0 < snap_deg < 300.0, f"snap at θ0 = {snap_deg}°"
     assert bool(jnp.all(path.converged))
+    assert bool(jnp.all(path.result == Result.successful))

@@ -227,11 +227,17 @@ def _variants():
     helical and polynomial routes) in both tendon models; a soft Cosserat backbone
     with a precurved section, tabulated, helical and straight routes, two tendons
     ending early (jumps of the coupled model) and distributed and point loads."""
-    from ctr_jax import PolynomialPrecurvature, TabulatedPrecurvature, Tube
-    from ctr_jax._workspace_demo import demo_robot
+    from ctr_jax import (
+        HelicalRoute,
+        PolynomialPrecurvature,
+        StraightRoute,
+        TabulatedPrecurvature,
+        TabulatedRoute,
+        TendonRobot,
+        Tube,
+    )
     from ctr_jax.lie import euler_xyz
-    from ctr_jax.models.tendon import TendonRobot
-    from ctr_jax.models.tendon_routes import HelicalRoute, StraightRoute, TabulatedRoute
+    from ctr_jax.workspace import demo_robot
 
     pre = PolynomialPrecurvature([[8.0, 20.0], [0.0, 15.0], [0.0, 0.0]])
     tab = TabulatedPrecurvature([0.0, 0.05, 0.1], [[10.0, 0.0, 0.0], [6.0, 4.0, 1.0],
@@ -306,7 +312,7 @@ def _is_rod(model):
 
 
 def _is_tendon(model):
-    from ctr_jax.models.tendon import TendonRobot
+    from ctr_jax import TendonRobot
 
     return isinstance(model, TendonRobot)
 
@@ -372,7 +378,7 @@ def test_demo_rod_batch_equals_separate_solves():
     root of the single-sample problem to rounding, at the tip `solve` reaches from the
     default guess (to the solver's tolerance)."""
     from ctr_jax._core.integrate import _uses_rows_kernel
-    from ctr_jax._workspace_demo import demo_robot
+    from ctr_jax.workspace import demo_robot
 
     model, load, _, _ = demo_robot()
     assert _uses_rows_kernel(model, INTEGRATOR)
@@ -440,7 +446,7 @@ def test_models_without_rows_kernel_are_vmapped():
 
     assert not ROBOT.with_formulation("curvature").has_rows_kernel
     assert not _uses_rows_kernel(ROBOT, ctr_jax.Adaptive())
-    from ctr_jax.models.tendon import TendonRobot
+    from ctr_jax import TendonRobot
 
     class OwnField(TendonRobot):
         def vector_field(self, s, y, q, load, segment):

@@ -12,14 +12,18 @@ import numpy as np
 import pytest
 from helpers import central_difference
 
-from ctr_jax import FixedStep, Load, RobotFileError, Rod, solve
-from ctr_jax.models.concentric import (
+from ctr_jax import (
     ConcentricTubeRobot,
+    FixedStep,
+    Load,
     LoadedConcentricTubeRobot,
     PolynomialPrecurvature,
+    RobotFileError,
+    Rod,
     Tube,
-    make_robot,
+    solve,
 )
+from ctr_jax.models.concentric import make_robot
 from ctr_jax.robot_files import load_robot, robot_from_dict
 
 ROBOTS = Path(__file__).resolve().parents[1] / "robots"

@@ -207,7 +207,7 @@ def test_damping_for_other_models_halves_an_error_along_one_actuator():
     """For a model without the dissertation's unit equivalence (tip moments of a rod),
     `for_robot` damps each actuator by the tracking weight of its own tip motion, so
     with `damping=1` a step asked for one actuator's motion is half of it."""
-    from ctr_jax._workspace_demo import demo_robot
+    from ctr_jax.workspace import demo_robot
 
     model, load, _, _ = demo_robot()
     ctrl = control.ResolvedRates.for_robot(model, load, position_only=True, damping=1.0)

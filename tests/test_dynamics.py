@@ -68,6 +68,7 @@ def test_damped_rod_settles_to_the_static_solution():
                                    viscosity=2e9, gravity=(0.0, -9.81, 0.0))
     tr = simulate(dyn, duration=1.5, dt=2e-3, load=TIP, alpha=0.0)
     assert bool(np.all(tr.converged))
+    assert bool(np.all(tr.result == cj.Result.successful))
     settled = np.asarray(tr.tip_position[-1])
     # Overshoot first (a dynamic response), then rest.
     x = np.asarray(tr.tip_position[:, 0])

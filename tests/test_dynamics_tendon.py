@@ -9,11 +9,9 @@ import numpy as np
 import pytest
 
 import ctr_jax as cj
-from ctr_jax._core.integrate import FixedStep
+from ctr_jax import FixedStep, StraightRoute, TendonRobot
 from ctr_jax.cli import main
 from ctr_jax.dynamics import DynamicRod, DynamicTendonRobot, simulate
-from ctr_jax.models.tendon import TendonRobot
-from ctr_jax.models.tendon_routes import StraightRoute
 
 PROTO = cj.load_robot("tendon_prototype")
 

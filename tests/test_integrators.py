@@ -19,7 +19,7 @@ from ctr_jax._core.integrate import (
     integrate,
     integrate_batch,
 )
-from ctr_jax._workspace_demo import demo_robot
+from ctr_jax.workspace import demo_robot
 
 SOLVERS = [diffrax.Dopri8(), diffrax.Tsit5(), diffrax.Dopri5(), diffrax.Heun(),
            diffrax.Bosh3()]

@@ -335,7 +335,7 @@ def test_pose_difference_and_shift_are_inverse_on_the_rotation_group():
 
 
 def _demo():
-    from ctr_jax._workspace_demo import demo_robot
+    from ctr_jax.workspace import demo_robot
 
     model, load, _, _ = demo_robot()
     return model, load

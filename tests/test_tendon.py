@@ -17,15 +17,19 @@ import numpy as np
 import pytest
 from helpers import central_difference
 
-from ctr_jax import FixedStep, Load, RobotFileError, Rod, solve
-from ctr_jax.lie import vee
-from ctr_jax.models.tendon import (
+from ctr_jax import (
+    FixedStep,
     HelicalRoute,
+    Load,
     PolynomialAngleRoute,
+    RobotFileError,
+    Rod,
     StraightRoute,
     TabulatedRoute,
     TendonRobot,
+    solve,
 )
+from ctr_jax.lie import vee
 from ctr_jax.models.tendon_routes import route_samples
 from ctr_jax.robot_files import load_robot, robot_from_dict
 

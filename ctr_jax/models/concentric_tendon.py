@@ -66,7 +66,8 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
       axis (m); default: tube 1's outer radius.
     - `steps_per_segment`: RK4 steps per segment of the default integrator; default:
       the tubes' own (by their precurvature unless set, see
-      [`LoadedConcentricTubeRobot.default_integrator`][]) but at least 32, since the
+      [`LoadedConcentricTubeRobot.default_integrator`][ctr_jax.AbstractConcentricTubeRobot.default_integrator])
+      but at least 32, since the
       tendons and the loads bend tube 1 well beyond its precurvature. On
       `robots/concentric_tendon.toml`, 64 random actuations against RK4 at 256 steps:
       tip error ≤ 0.13 µm without load at the tubes' 16 steps; under a tip force of

@@ -65,6 +65,7 @@ import importlib
 _NAMES = {
     "draw_actuations": "_draw",
     "resolve_bounds": "_draw",
+    "demo_robot": "_demo",
     "run_demo": "_demo",
     "plot_workspace": "_plot",
     "Progress": "_progress",
@@ -100,6 +101,7 @@ __all__ = [
     "SUMMARY",
     "UnitSequence",
     "WorkspaceResult",
+    "demo_robot",
     "draw_actuations",
     "grid",
     "halton",

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .._load import Load
+from .._workspace_demo import demo_robot
 from ._plot import _robot_title, plot_workspace
 from ._sample import sample
 from ._storage import PLOT, WorkspaceResult, _SettingsMismatch
@@ -29,8 +30,6 @@ def run_demo(out_dir="ctr-jax-demo", *, robot_file=None, samples: int | None = N
     **Returns:** the [`WorkspaceResult`][].
     """
     if robot_file is None:
-        from .._workspace_demo import demo_robot
-
         model, load, default_samples, title = demo_robot()
     else:
         from ..robot_files import load_robot

@@ -41,8 +41,7 @@ _FIELDS = (
 # --- results ---------------------------------------------------------------------------
 
 
-@dataclasses.dataclass(frozen=True)
-class WorkspaceResult:
+class WorkspaceResult(eqx.Module):
     """The samples of a workspace run, as NumPy arrays in sample order.
 
     **Fields:**
