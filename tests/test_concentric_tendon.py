@@ -9,6 +9,7 @@ against the moment balance of the whole robot and finite-difference Jacobians.
 
 import json
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -170,6 +171,10 @@ def test_actuation_rules(builtin):
         assert bool(m.is_admissible(q))
         assert np.all(np.asarray(m.actuation_constraints(q)) <= 1e-12)
     assert float(hi[-1]) > 0 and float(lo[-1]) == 0.0
+    # Which tendons end before tube 1's tip is structure, fixed when it is built.
+    moved = eqx.tree_at(lambda r: r.ends, m, m.ends.at[0].set(0.5 * m.ends[0]))
+    with pytest.raises(ValueError, match="Build a new ConcentricTendonRobot"):
+        solve(moved, np.r_[np.zeros(3), -0.1, -0.05, 0.0, 1.0, 0.0])
 
 
 def test_robot_file_errors():

@@ -9,6 +9,7 @@ from elastica import cantilever_tip
 from helpers import central_difference
 
 import ctr_jax as cj
+from ctr_jax._core import solve as solve_module
 
 L = 0.5
 ROD = cj.Rod.from_material(L, 2e-3, 200e9, poisson_ratio=0.25)
@@ -299,3 +300,16 @@ def test_newton_step_chord_correction():
     assert float(n1) < 0.1 * float(plain)
     assert np.isclose(float(n1), float(_norm(fn(x1)[0])), rtol=1e-12, atol=0)
     assert np.allclose(y1, fn(x1)[1], atol=1e-14)
+
+
+def test_no_load_and_an_explicit_zero_load_share_one_program():
+    rod = cj.Rod.from_material(0.2, 1e-3, 60e9, shear_modulus=23e9)
+    traces = lambda: eqx.debug.get_num_traces(solve_module._solve.__wrapped__)  # noqa: E731
+    before = traces()
+    a = cj.solve(rod)
+    after_first = traces()
+    b = cj.solve(rod, None, cj.Load())
+    c = cj.solve(rod, None, cj.Load(tip_force=[0.1, 0.0, 0.0]))
+    assert after_first == before + 1 and traces() == after_first
+    np.testing.assert_array_equal(a.tip_position, b.tip_position)
+    assert float(c.tip_position[0]) > 0.0

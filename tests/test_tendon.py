@@ -28,6 +28,7 @@ from ctr_jax import (
     TabulatedRoute,
     TendonRobot,
     solve,
+    solve_batch,
 )
 from ctr_jax.lie import vee
 from ctr_jax.models.tendon_routes import route_samples
@@ -447,6 +448,26 @@ def test_bad_actuation_and_ends_are_refused():
         TendonRobot(_backbone(), [StraightRoute([OFFSET, 0.0])], [0.3])
     with pytest.raises(ValueError, match="tendon_model"):
         TendonRobot(_backbone(), [StraightRoute([OFFSET, 0.0])], tendon_model="pm")
+
+
+def test_ends_moved_across_the_tip_after_construction_are_refused():
+    """Which tendons end early is structure: an end moved with `eqx.tree_at` from the
+    tip to mid-length (or back) is refused by every entry point, not silently solved
+    with the old segments; an early end moved along the robot is data and solves."""
+    q = jnp.array([0.0, 1.0, 0.0, 0.0])
+    moved = eqx.tree_at(lambda m: m.ends, MIXED, MIXED.ends.at[1].set(0.5 * LENGTH))
+    with pytest.raises(ValueError, match=r"puts tendons \[0, 1\] before the tip"):
+        solve(moved, q)
+    with pytest.raises(ValueError, match="Build a new TendonRobot"):
+        solve_batch(moved, q[None])
+    back = eqx.tree_at(lambda m: m.ends, MIXED, MIXED.ends.at[0].set(LENGTH))
+    with pytest.raises(ValueError, match=r"built with \[0\] there"):
+        solve(back, q)
+    shorter = eqx.tree_at(lambda m: m.backbone.length, MIXED, jnp.asarray(END_0))
+    with pytest.raises(ValueError, match="before the tip"):
+        shorter.check_structure()
+    along = eqx.tree_at(lambda m: m.ends, MIXED, MIXED.ends.at[0].set(0.8 * END_0))
+    along.check_structure()
 
 
 def test_tabulated_route_is_a_smooth_interpolant():

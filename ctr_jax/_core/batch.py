@@ -497,6 +497,7 @@ def solve_batch(
             "solve_batch runs its own batched damped Newton passes: newton must be a "
             f"ctr_jax.Newton(...), got a {type(newton).__name__}"
         )
+    type(model).check_structure(model)  # through the class: no bound-method module
     q = np.asarray(q, dtype=jnp.result_type(float))
     nq = model.num_actuators
     if q.ndim != 2 or q.shape[1] != nq:

@@ -333,6 +333,13 @@ class AbstractRobotModel(eqx.Module):
         defaults."""
         return spec_of(self).default()
 
+    def check_structure(self) -> None:
+        """Raise `ValueError` where the model's static structure no longer matches its
+        data: a model changed with `eqx.tree_at` after construction in a way that would
+        change its segments (e.g. a tendon moved to end before the tip). Called by
+        [`check_inputs`][ctr_jax.check_inputs] and `solve_batch`; concrete values only.
+        Default: nothing to check."""
+
     def check_actuation(self, q) -> None:
         """Raise `ValueError` (naming the value) for an inadmissible concrete actuation:
         the shape, a non-finite entry, the first limit or rule of `actuation_spec` it

@@ -1,6 +1,7 @@
 """The public entry point of the core: `solve`."""
 
 import dataclasses
+import functools
 
 import equinox as eqx
 import jax
@@ -97,10 +98,12 @@ def check_inputs(model: AbstractRobotModel, q=None, load=None, guess=None) -> No
     (or `TypeError` for a load that is not a [`Load`][]) naming the value, with the
     command line's messages.
 
-    Shapes are checked always (they are known under `jit` and `vmap`); values —
+    The model's structure against its data (`model.check_structure`: e.g. tendon ends
+    moved with `eqx.tree_at` across the tip) and shapes are checked always; values —
     admissibility of `q` (`model.check_actuation`: tube order, β ≤ 0, tensions ≥ 0, …)
     and finiteness of the load and the guess — only where they are concrete (traced
     values are left to the solver, which reports `converged = False`)."""
+    type(model).check_structure(model)  # through the class: no bound-method module
     nq = model.num_actuators
     name = type(model).__name__
     if load is not None and not isinstance(load, Load):
@@ -197,11 +200,22 @@ def solve(
     check_shooting_solver(newton)
     if check:
         check_inputs(model, q, load, guess)
+    if load is None:
+        # The same program as an explicit `Load()`: one compilation for both.
+        load = _no_load(jnp.result_type(float))
     return _solve(model, q, load, guess=guess, integrator=integrator, newton=newton,
                   throw=throw, dense=dense)
 
 
+@functools.cache
+def _no_load(dtype) -> Load:
+    del dtype  # the cache key: `Load()` takes the default float type when built
+    with jax.ensure_compile_time_eval():  # concrete arrays, even when first built in a trace
+        return Load()
+
+
 @eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=None)  # counted: tests check what compiles
 def _solve(model, q, load, *, guess, integrator, newton, throw, dense) -> Solution:
     if q is None:
         q = model.default_actuation()

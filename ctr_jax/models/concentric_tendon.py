@@ -40,7 +40,7 @@ from .concentric import (
     tube_actuation_rules,
     tube_actuator_groups,
 )
-from .tendon import tendon_layout
+from .tendon import check_early_tendons, tendon_layout
 from .tendon_routes import AbstractRoute, route_samples, tendon_tangent
 
 MIN_STEPS = 32
@@ -149,6 +149,10 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
     @property
     def num_actuators(self) -> int:
         return 2 * self.num_tubes + self.num_tendons
+
+    def check_structure(self) -> None:
+        check_early_tendons(self.ends, self.lengths[0], self.early,
+                            owner="ConcentricTendonRobot")
 
     def num_segments(self, load: Load) -> int:
         return super().num_segments(load) + len(self.early)

@@ -223,6 +223,9 @@ class TendonRobot(AbstractRobotModel):
 
         return FixedStep(solver=diffrax.Dopri8(), steps_per_segment=8)
 
+    def check_structure(self) -> None:
+        check_early_tendons(self.ends, self.backbone.length, self.early, owner="TendonRobot")
+
     def num_segments(self, load: Load) -> int:
         return self.backbone.num_segments(load) + len(self.early)
 
@@ -959,6 +962,25 @@ def tendon_layout(routes, ends, length, cross_section_radius, *, owner, carrier,
     for i, route in enumerate(routes):
         check_route(route, float(ends_np[i]), cross_section_radius, name=f"routes[{i}]")
     return routes, jnp.minimum(ends, length), tuple(early)
+
+
+def check_early_tendons(ends, length, early, *, owner) -> None:
+    """Refuse tendon ends that no longer match `early`, the tendons found to end before
+    the tip when the model was built (structure: each is a segment boundary and a jump).
+    Only concrete values are checked."""
+    ends_np, length_np = _concrete(ends), _concrete(length)
+    if ends_np is None or length_np is None:
+        return
+    limit = float(length_np) * (1 - 1e-12)
+    now = tuple(i for i, end in enumerate(ends_np.tolist()) if end < limit)
+    if now != tuple(early):
+        raise ValueError(
+            f"{owner}: ends = {ends_np.tolist()} puts tendons {list(now)} before the tip "
+            f"({float(length_np):.6g} m), but the robot was built with {list(early)} "
+            "there: which tendons end early is structure, fixed when the robot is built. "
+            f"Build a new {owner} with these ends instead of changing them with "
+            "eqx.tree_at"
+        )
 
 
 def check_route(
