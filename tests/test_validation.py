@@ -127,4 +127,3 @@ def test_one_validator_concrete_and_traced(name):
     assert spec_of(model) is spec_of(model) and spec_of(model).concrete
     assert [label for label, _ in model.actuator_labels()] == [
         label for g in model.actuation_spec.groups for label in g.labels()]
-
