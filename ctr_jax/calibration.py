@@ -454,21 +454,19 @@ def fit(
         )
     if not free:
         raise ValueError("no free parameters given")
-    optimizer = optax.adam(0.02) if optimizer is None else optimizer
-    objective, nominals = make_loss(model, free, data, loss=loss, huber_delta=huber_delta,
-                                    integrator=integrator, newton=newton)
-    z = [p.transform.initial(n) for p, n in zip(free, nominals)]
-    value_and_grad = jax.jit(jax.value_and_grad(objective, has_aux=True))
-    opt_state = optimizer.init(z)
+    optimizer = _default_optimizer() if optimizer is None else optimizer
+    nominals = [p.where(model) for p in free]
+    settings = dict(loss=loss, huber_delta=huber_delta, integrator=integrator, newton=newton)
 
-    @jax.jit
+    def value_and_grad(z, guesses):
+        return _value_and_grad(model, free, data, z, guesses, **settings)
+
     def update(z, opt_state, grads, value, guesses):
-        # Extra arguments serve line-search optimisers (optax.lbfgs); others ignore them.
-        updates, opt_state = optimizer.update(
-            grads, opt_state, z, value=value, grad=grads,
-            value_fn=lambda zz: objective(zz, guesses)[0],
-        )
-        return optax.apply_updates(z, updates), opt_state
+        return _optimizer_update(model, free, data, optimizer, z, opt_state, grads, value,
+                                 guesses, **settings)
+
+    z = [p.transform.initial(n) for p, n in zip(free, nominals)]
+    opt_state = optimizer.init(z)
 
     start = time.perf_counter()
     guesses = jax.vmap(model.initial_guess)(data.actuation, data.loads())
@@ -510,17 +508,53 @@ def fit(
     )
 
 
+@functools.cache
+def _default_optimizer() -> optax.GradientTransformation:
+    # One instance, so that every `fit` with the default shares its compiled steps.
+    return optax.adam(0.02)
+
+
+# `fit`'s two steps, compiled once per model structure, free parameters, data shape,
+# optimiser and settings (closures built inside `fit` were compiled again on every
+# call).
+@eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=None)  # counted: tests check what compiles
+def _value_and_grad(model, free, data, z, guesses, *, loss, huber_delta, integrator,
+                    newton):
+    objective, _ = make_loss(model, free, data, loss=loss, huber_delta=huber_delta,
+                             integrator=integrator, newton=newton)
+    return jax.value_and_grad(objective, has_aux=True)(z, guesses)
+
+
+@eqx.filter_jit
+@eqx.debug.assert_max_traces(max_traces=None)
+def _optimizer_update(model, free, data, optimizer, z, opt_state, grads, value, guesses, *,
+                      loss, huber_delta, integrator, newton):
+    objective, _ = make_loss(model, free, data, loss=loss, huber_delta=huber_delta,
+                             integrator=integrator, newton=newton)
+    # Extra arguments serve line-search optimisers (optax.lbfgs); others ignore them.
+    updates, opt_state = optimizer.update(
+        grads, opt_state, z, value=value, grad=grads,
+        value_fn=lambda zz: objective(zz, guesses)[0],
+    )
+    return optax.apply_updates(z, updates), opt_state
+
+
 def predict_experiments(model, data: Experiments, *, integrator=DEFAULT_INTEGRATOR,
                         newton=DEFAULT_NEWTON):
     """Model predictions at the measured arc lengths of every experiment:
     returns (points (E, M, 3), converged (E,))."""
-    integrator = batched_integrator(resolve_integrator(model, integrator))
+    return _predict(model, data, integrator=batched_integrator(
+        resolve_integrator(model, integrator)), newton=newton)
 
+
+@eqx.filter_jit
+def _predict(model, data, *, integrator, newton):
     def one(q, load, s):
         sol = solve(model, q, load, integrator=integrator, newton=newton)
         return backbone_at(model, sol, q, load, s), sol.converged
 
-    return jax.jit(jax.vmap(one))(data.actuation, data.loads(), data.arc_length)
+    return jax.vmap(one)(data.actuation, data.loads(), data.arc_length)
 
 
 def synthetic_experiments(model, actuation, tip_force, arc_lengths, *, noise=0.0,

@@ -111,10 +111,19 @@ def test_optax_adam_lowers_the_loss_and_keeps_insensitive_parameters():
     true = eqx.tree_at(lambda m: m.bending_torsion_stiffness, NOMINAL, TRUE_STIFFNESS)
     data = cal.synthetic_experiments(true, np.zeros((4, 0)), FORCES, ARCS)
     free = FREE[:1] + [cal.FreeParameter("shear", lambda m: m.shear_extension_stiffness)]
-    res = cal.fit(NOMINAL, data, free, optimizer=optax.adam(0.03), steps=25)
+    adam = optax.adam(0.03)
+    res = cal.fit(NOMINAL, data, free, optimizer=adam, steps=25)
     assert res.loss_history[-1] < 0.2 * res.loss_history[0], res.loss_history
     assert res.insensitive == ("shear",)
     assert np.array_equal(res.values["shear"], np.asarray(NOMINAL.shear_extension_stiffness))
+    # Compiled once: a second fit of the same structure traces nothing again, and
+    # gives the same result.
+    traces = lambda: (eqx.debug.get_num_traces(cal._value_and_grad.__wrapped__),  # noqa: E731
+                      eqx.debug.get_num_traces(cal._optimizer_update.__wrapped__))
+    before = traces()
+    again = cal.fit(NOMINAL, data, free, optimizer=adam, steps=25)
+    assert traces() == before
+    np.testing.assert_array_equal(again.loss_history, res.loss_history)
 
 
 def test_a_failed_experiment_is_reported_not_averaged_in():
