@@ -3,7 +3,6 @@
 Kept apart from `workspace.py` so that building the parser does not load the sampling
 machinery; `cmd_workspace` imports it when it runs."""
 
-import json
 import sys
 from pathlib import Path
 
@@ -18,14 +17,17 @@ def add_workspace_parser(subparsers) -> None:
         "workspace",
         help="sample a robot's workspace",
         description="Solve the robot in ROBOT.toml at N admissible actuations (vmapped "
-        "chunks over all JAX devices) and write the samples (NumPy .npz chunks), a "
-        "manifest, a summary and a plot of the reachable tip positions to DIR. "
-        "Several CPU devices: XLA_FLAGS=--xla_force_host_platform_device_count=K.",
+        "chunks over all JAX devices, or over the workers of a Dask cluster) and write "
+        "the samples, settings and summary to the Zarr store DIR (open it with "
+        "zarr.open or xarray.open_zarr) and a plot of the reachable tip positions "
+        "beside it (run.zarr: run.png). Several CPU devices: "
+        "XLA_FLAGS=--xla_force_host_platform_device_count=K.",
     )
     p.add_argument("robot", metavar="ROBOT.toml", help="robot file")
     p.add_argument("--samples", "-n", type=_positive_int, required=True, metavar="N",
                    help="number of samples (grid: the largest full grid of at most N)")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output Zarr store (a folder, e.g. run.zarr)")
     p.add_argument("--scheme", choices=SCHEMES, default="random",
                    help="sampling scheme (default random)")
     p.add_argument("--seed", type=int, default=0,
@@ -43,6 +45,17 @@ def add_workspace_parser(subparsers) -> None:
                    help="constant force per length in the base frame, e.g. weight (N/m)")
     p.add_argument("--chunk-size", type=_positive_int, default=1024,
                    help="samples per vmapped call (default 1024)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=_positive_int, metavar="K",
+                       help="solve the chunks on a Dask LocalCluster of K worker processes "
+                       '(needs pip install "ctr_jax[distributed]")')
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="solve the chunks on the Dask cluster whose scheduler is at "
+                       "ADDRESS (tcp://host:8786); DIR must be on a file system every "
+                       "worker sees")
+    p.add_argument("--compilation-cache", metavar="CACHE",
+                   help="with --workers/--scheduler: the folder, seen by every worker, of "
+                   "JAX's compilation cache (default ctr-jax's cache folder)")
     p.add_argument("--resume", action="store_true",
                    help="finish an interrupted run in DIR (settings must match)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
@@ -54,7 +67,8 @@ def cmd_workspace(args) -> int:
     from ._load import Load
     from .cli import CliError
     from .robot_files import load_robot
-    from .workspace import SUMMARY, sample
+    from .workspace import sample
+    from .workspace._store import plot_path, read_summary
 
     model = load_robot(args.robot)
     bounds = None
@@ -70,11 +84,24 @@ def cmd_workspace(args) -> int:
         tip_moment=args.tip_moment or (0.0, 0.0, 0.0),
         distributed_force=args.distributed_force or (0.0, 0.0, 0.0),
     )
+    executor = None
+    if args.workers is not None or args.scheduler is not None:
+        from .workspace import DaskExecutor
+
+        try:
+            executor = DaskExecutor(args.workers, scheduler=args.scheduler,
+                                    compilation_cache=args.compilation_cache)
+        except ImportError as e:
+            raise CliError(str(e)) from None
+    elif args.compilation_cache is not None:
+        raise CliError("--compilation-cache is for --workers or --scheduler (this process "
+                       "uses ctr-jax's own cache)")
     try:
         result = sample(
             model, args.samples, scheme=args.scheme, seed=args.seed, bounds=bounds,
             load=load, chunk_size=args.chunk_size, out=args.out, resume=args.resume,
             quiet=args.quiet, plot=not args.no_plot, robot_file=args.robot,
+            executor=executor,
         )
     except ValueError as e:
         raise CliError(str(e)) from None
@@ -82,7 +109,7 @@ def cmd_workspace(args) -> int:
         print(f"ctr-jax workspace: interrupted; the finished chunks are in {args.out}; "
               "run the same command with --resume to finish", file=sys.stderr)
         return 130
-    summary = json.loads((Path(args.out) / SUMMARY).read_text())
+    summary = read_summary(Path(args.out))
     if args.scheme == "grid" and summary["samples"] != args.samples:
         n = model.num_actuators
         per_axis = grid_points_per_axis(args.samples, n)
@@ -96,10 +123,13 @@ def cmd_workspace(args) -> int:
     if summary["reach"] is not None:
         print(f"reach: {summary['reach']:.6g} m from the base")
     if run["samples_per_second"]:
+        where = (f"{run['devices']} {run['platform']} device(s)"
+                 if run["executor"] == "local" else f"{run['workers']} Dask worker(s)")
         print(f"solved {run['samples_solved']:,} samples in {run['seconds']:.1f} s "
-              f"({run['samples_per_second']:,.0f} samples/s on {run['devices']} "
-              f"{run['platform']} device(s), compile time included)")
-    print(f"wrote {result.out}")
+              f"({run['samples_per_second']:,.0f} samples/s on {where}, compile time "
+              "included)")
+    plot = plot_path(Path(args.out))
+    print(f"wrote {result.out}" + (f" and {plot}" if not args.no_plot else ""))
     return 0
 
 

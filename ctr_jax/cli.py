@@ -398,6 +398,7 @@ def cmd_check(args) -> int:
 def cmd_demo(args) -> int:
     from .robot_files import resolve_robot_path
     from .workspace import PLOT, run_demo
+    from .workspace._demo import DEMO_STORE
 
     try:
         result = run_demo(args.out, robot_file=str(resolve_robot_path("table5_1")),
@@ -407,7 +408,8 @@ def cmd_demo(args) -> int:
     summary = result.summary()
     print(f"Table 5.1 concentric-tube robot: {summary['samples']:,} samples, "
           f"{summary['failed']:,} not converged; reach {summary['reach']:.4g} m")
-    print(f"wrote {Path(args.out) / PLOT} and the samples in {args.out}")
+    print(f"wrote {Path(args.out) / PLOT} and the samples in "
+          f"{Path(args.out) / DEMO_STORE}")
     return EXIT_OK
 
 

@@ -12,7 +12,6 @@ import io
 import json
 import math
 import os
-import shutil
 import subprocess
 import sys
 import textwrap
@@ -24,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import zarr
 
 import ctr_jax
 from ctr_jax import AbstractRobotModel, workspace
@@ -207,31 +207,44 @@ def test_tip_moment_gives_circular_arcs():
 # --- the output folder --------------------------------------------------------------------
 
 
-def test_output_folder(tmp_path):
+def summary_of(out):
+    return zarr.open_group(str(out), mode="r").attrs["summary"]
+
+
+def test_output_store(tmp_path):
+    """One Zarr store per run, chunked along the sample axis, settings and the robot
+    in its attributes; readable with zarr and xarray alone."""
+    xr = pytest.importorskip("xarray")
     model = moment_rod()
-    out = tmp_path / "ws"
+    out = tmp_path / "ws.zarr"
     result = run(model, 2 * CHUNK + 1, out=out, scheme="halton", seed=1)
-    manifest = json.loads((out / "manifest.json").read_text())
-    settings = manifest["settings"]
+    root = zarr.open(str(out), mode="r")
+    record = root.attrs["ctr_jax"]
+    settings = record["settings"]
     assert settings["scheme"] == "halton" and settings["seed"] == 1
     assert settings["samples"] == 2 * CHUNK + 1 and settings["chunk_size"] == CHUNK
     assert settings["bounds"]["lower"] == [-0.2, -0.2]
-    assert "version" in " ".join(manifest), "the manifest records versions"
-    chunks = sorted((out / "chunks").glob("chunk-*.npz"))
-    assert len(chunks) == 3, "one file per chunk"
-    with np.load(chunks[-1]) as f:  # readable with NumPy alone
-        assert set(f.files) >= {"actuation", "tip_position", "tip_rotation", "converged",
-                                "residual_norm", "index"}
-        np.testing.assert_array_equal(f["index"], [2 * CHUNK])
-    summary = json.loads((out / "summary.json").read_text())
+    assert settings["robot"]["type"] == "MomentRod", "the robot is described"
+    assert "ctr_jax_version" in record and "zarr_version" in record, "versions recorded"
+    assert root["tip_position"].chunks == (CHUNK, 3), "chunked along the sample axis"
+    assert root["done"][:].tolist() == [True, True, True], "every chunk marked done"
+    np.testing.assert_array_equal(root["index"][:], np.arange(2 * CHUNK + 1))
+    np.testing.assert_array_equal(root["tip_position"][:], result.tip_position)
+    np.testing.assert_array_equal(root["result"][:], 0, "result codes: all successful")
+    ds = xr.open_zarr(str(out), consolidated=False)
+    assert ds.sizes["sample"] == 2 * CHUNK + 1 and ds.sizes["actuator"] == 2
+    assert ds["tip_rotation"].dims == ("sample", "row", "column")
+    np.testing.assert_array_equal(ds["actuation"].values, result.actuation)
+    assert ds.attrs["ctr_jax"]["settings"]["seed"] == 1
+    summary = summary_of(out)
     assert summary["samples"] == 2 * CHUNK + 1 and summary["failed"] == 0
     assert summary["reach"] == pytest.approx(result.summary()["reach"])
+    assert summary["this_run"]["executor"] == "local"
     box = np.array([summary["bounding_box"]["min"], summary["bounding_box"]["max"]])
     np.testing.assert_allclose(box, [result.tip_position.min(0),
                                      result.tip_position.max(0)], err_msg="bounding box")
-    assert (out / "workspace.png").stat().st_size > 10_000, "the plot is written"
-    assert_same(workspace.load_workspace(out), result, "reading the folder back")
-    assert not list(out.rglob("*.tmp-*")), "no temporary files are left"
+    assert (tmp_path / "ws.png").stat().st_size > 10_000, "the plot, beside the store"
+    assert_same(workspace.load_workspace(out), result, "reading the store back")
 
 
 class Killed(Exception):
@@ -255,55 +268,90 @@ def test_killed_and_resumed_run_equals_uninterrupted(tmp_path, monkeypatch):
     with pytest.raises(Killed):
         run(model, n, out=out, seed=11)
     monkeypatch.setattr(sampling, "_on_chunk_written", lambda k: None)
-    assert len(list((out / "chunks").glob("chunk-*.npz"))) == 2
-    assert not (out / "summary.json").exists()
+    root = zarr.open_group(str(out), mode="r+")
+    assert root["done"][:].tolist() == [True, True, False, False, False]
+    assert "summary" not in root.attrs
     # Reading the partial run returns what it has and says so.
     with pytest.warns(UserWarning, match=r"samples are not in the result; chunks 3 "
                       r"missing \(2, 3, 4\); run the same workspace command with --resume"):
         partial = workspace.load_workspace(out)
     assert not partial.complete and partial.num_samples == 2 * CHUNK
     assert partial.missing_ranges() == [(2 * CHUNK, n)]
-    damaged = tmp_path / "damaged"
-    shutil.copytree(out, damaged)
-    (damaged / "chunks" / "chunk-000001.npz").write_bytes(b"not a chunk")
-    with pytest.warns(UserWarning, match=r"3 missing \(2, 3, 4\) and 1 damaged \(1\)"):
-        partial = workspace.load_workspace(damaged)
+    # A kill in the middle of chunk 2's write: its arrays written in part, no flag.
+    root["index"][2 * CHUNK:3 * CHUNK] = np.arange(2 * CHUNK, 3 * CHUNK)
+    root["tip_position"][2 * CHUNK:3 * CHUNK] = 0.0
+    # A torn flag (an empty file) reads as not done: chunk 1 is redone.
+    (out / "done" / "c" / "1").write_bytes(b"")
+    with pytest.warns(UserWarning, match=r"4 missing \(1, 2, 3, 4\)"):
+        partial = workspace.load_workspace(out)
     assert partial.missing_ranges() == [(CHUNK, n)]
-    # A kill in the middle of a write leaves a temporary file behind.
-    (out / "chunks" / ".chunk-000002.npz.tmp-99999").write_bytes(b"half a file")
 
     solved = []
-    from ctr_jax.workspace._sample import _Run
+    from ctr_jax.workspace._executors.base import ChunkJob
 
-    dispatch = _Run.dispatch
+    solve = ChunkJob.solve
 
-    def recording_dispatch(self, k):
-        solved.append(k)
-        return dispatch(self, k)
+    def recording_solve(self, q, devices=None):
+        solved.append(q.shape[0])
+        return solve(self, q, devices)
 
-    monkeypatch.setattr(_Run, "dispatch", recording_dispatch)
+    monkeypatch.setattr(ChunkJob, "solve", recording_solve)
     resumed = run(model, n, out=out, seed=11, resume=True)
-    assert solved == [2, 3, 4], "finished chunks are not solved again"
+    assert solved == [CHUNK, CHUNK, CHUNK, 2], "finished chunks are not solved again"
     assert_same(resumed, reference, "resumed run")
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a complete run reads back without a warning
         whole = workspace.load_workspace(out)
     assert whole.complete and whole.missing_ranges() == []
-    assert_same(whole, reference, "resumed folder")
-    assert not list(out.rglob("*.tmp-*")), "leftover temporary files are removed"
+    assert_same(whole, reference, "resumed store")
 
-    # A lost chunk file is redone, and only it.
-    (out / "chunks" / "chunk-000001.npz").unlink()
+    # A lost chunk is redone, and only it.
+    root["done"][1] = False
     solved.clear()
     again = run(model, n, out=out, seed=11, resume=True)
-    assert solved == [1]
+    assert solved == [CHUNK]
     assert_same(again, reference, "run resumed after losing a chunk")
-    assert json.loads((out / "summary.json").read_text())["samples"] == n
+    assert summary_of(out)["samples"] == n
 
     # Resuming a finished run solves nothing.
     solved.clear()
     run(model, n, out=out, seed=11, resume=True)
     assert solved == []
+
+
+def write_npz_run(folder, result, settings_of):
+    """A run in the `.npz` layout of earlier versions (`manifest.json`, one archive per
+    chunk), from `result`, with every chunk but the last."""
+    (folder / "chunks").mkdir(parents=True)
+    manifest = {"format_version": 1, "settings": settings_of, "base_position": [0, 0, 0]}
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    chunk, fields = settings_of["chunk_size"], ("index", "actuation", "tip_position",
+                                                "tip_rotation", "converged",
+                                                "residual_norm", "iterations",
+                                                "last_iterate_tip_position")
+    for k in range(math.ceil(result.num_samples / chunk) - 1):
+        part = slice(k * chunk, (k + 1) * chunk)
+        np.savez(folder / "chunks" / f"chunk-{k:06d}.npz",
+                 **{f: getattr(result, f)[part] for f in fields})
+
+
+def test_old_npz_runs_are_read_and_converted(tmp_path):
+    model = moment_rod()
+    n = 3 * CHUNK
+    store = tmp_path / "new.zarr"
+    reference = run(model, n, out=store, seed=4, plot=False)
+    settings = zarr.open_group(str(store), mode="r").attrs["ctr_jax"]["settings"]
+    old = tmp_path / "old"
+    write_npz_run(old, reference, settings)
+    with pytest.warns(UserWarning, match=r"1 missing \(2\)"):
+        partial = workspace.load_workspace(old)
+    assert partial.num_samples == 2 * CHUNK
+    np.testing.assert_array_equal(partial.result, 0, "converged samples: result 0")
+    with pytest.raises(ValueError, match="npz layout of earlier versions"):
+        run(model, n, out=old, seed=4, resume=True)
+    converted = workspace.convert_workspace(old, tmp_path / "converted.zarr")
+    finished = run(model, n, out=converted, seed=4, resume=True, plot=False)
+    assert_same(finished, reference, "an old run converted and finished")
 
 
 def test_resume_checks_the_manifest(tmp_path):
@@ -358,10 +406,11 @@ def test_failures_are_flagged_not_dropped(tmp_path):
     assert not result.converged.any(), "failures are flagged"
     assert np.isnan(result.tip_position).all(), "a failed sample reports no tip position"
     assert not np.any(result.residual_norm <= 1e-10), "a failure reports its residual"
-    summary = json.loads((out / "summary.json").read_text())
+    summary = summary_of(out)
     assert summary["failed"] == CHUNK + 3 and summary["failure_rate"] == 1.0
     assert summary["reach"] is None
-    assert (out / "workspace.png").exists(), "the plot is written even without a tip"
+    assert (tmp_path / "ws.png").exists(), "the plot is written even without a tip"
+    assert np.all(zarr.open(str(out), mode="r")["result"][:] > 0), "why each one failed"
     on_disk = workspace.load_workspace(out)
     assert on_disk.num_samples == CHUNK + 3 and not on_disk.converged.any()
 
@@ -400,7 +449,7 @@ def test_tight_budget_keeps_failures_in_place(tmp_path):
     assert bool(np.all(again.converged)) and int(np.max(again.iterations)) == 0
     np.testing.assert_allclose(again.tip_position, res.tip_position[ok], atol=1e-15,
                                err_msg="a converged sample's tip is that of its root")
-    summary = json.loads((tmp_path / "ws" / "summary.json").read_text())
+    summary = summary_of(tmp_path / "ws")
     assert summary["failed"] == int(failed.sum())
     assert summary["failure_rate"] == pytest.approx(failed.mean())
 
@@ -534,8 +583,7 @@ def test_command_line(tmp_path, capsys):
     printed = capsys.readouterr()
     assert "converged: 8" in printed.out and "samples/s" in printed.out
     assert printed.err == "", "--quiet draws no progress bar"
-    manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["robot_file"] == str(robot)
+    assert zarr.open(str(out), mode="r").attrs["ctr_jax"]["robot_file"] == str(robot)
     args = parse(["workspace", str(robot), "--samples", str(CHUNK), "--out", str(out),
                   "--chunk-size", str(CHUNK), "--resume", "--quiet"])
     assert cmd_workspace(args) == 0, "resuming a finished run"

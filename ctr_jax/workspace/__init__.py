@@ -8,7 +8,7 @@ from ctr_jax import workspace
 from ctr_jax import load_robot
 
 robot = load_robot("robots/table5_1.toml")
-result = workspace.sample(robot, 10_000, scheme="sobol", out="ws")   # or out=None
+result = workspace.sample(robot, 10_000, scheme="sobol", out="ws.zarr")   # or out=None
 result.tip_position[result.converged]                              # (k, 3) array
 ```
 
@@ -29,33 +29,48 @@ what is left. Each bucket is split over all JAX devices along the batch axis
 Samples that still do not converge are kept with `converged = False`, NaN tip pose and
 their residual; they are never dropped.
 
-**Several devices.**
+**Where the chunks are solved** (`executor=`):
 
-- CPU cores: `XLA_FLAGS=--xla_force_host_platform_device_count=2` (set before JAX is
-  imported) makes two CPU devices; `sample` uses all of them (or pass `devices=`).
-- A GPU: nothing to do; JAX's default devices are used.
-- Several hosts: not spread yet. Under `jax.distributed.initialize(...)` every
-  process draws the same samples (same seed), solves every chunk on its own local
-  devices, and only process 0 writes the output folder: correct, but no faster than
-  one host.
+- [`LocalExecutor`][] (the default): this process's JAX devices. Several CPU devices:
+  `XLA_FLAGS=--xla_force_host_platform_device_count=2` (set before JAX is imported);
+  a GPU: nothing to do (JAX's default devices are used). Under
+  `jax.distributed.initialize(...)` every process solves every chunk on its own local
+  devices and only process 0 writes the store: correct, but no faster than one host.
+- [`DaskExecutor`][] (`pip install "ctr_jax[distributed]"`): one task per chunk on the
+  workers of a `dask.distributed` cluster (`DaskExecutor(workers=K)` starts a
+  `LocalCluster` of K processes; `scheduler="tcp://host:8786"` joins a running one;
+  on the command line `--workers K` or `--scheduler ADDRESS`). Each task solves its
+  chunk on its worker's devices and writes its own region of the store, which must be
+  on a file system every worker sees; the workers share JAX's persistent compilation
+  cache (`compilation_cache=`), so each program is compiled once. A worker that dies
+  costs only time: Dask runs its tasks again on the others.
 
-**Output folder** (`out=`; every file opens without ctr-jax):
+**The store** (`out=`): one [Zarr](https://zarr.dev) v3 store per run, readable without
+ctr-jax (`zarr.open(out)`, `xarray.open_zarr(out, consolidated=False)`):
 
-- `manifest.json`, written first: robot, scheme, seed, bounds, sample count, chunk
-  size, load, solver settings, versions.
-- `chunks/chunk-NNNNNN.npz`, one NumPy archive per chunk, written atomically (a
-  temporary name, then `os.replace`): `index`, `actuation`, `tip_position`,
-  `tip_rotation`, `converged`, `residual_norm`, `iterations` and
-  `last_iterate_tip_position` (the tip of the last Newton iterate: equal to the tip when
-  converged, a location to mark failures at otherwise; not a solution).
-- `summary.json` (counts, failure rate, bounding box, reach, throughput) and
-  `workspace.png` (3D scatter and three projections of the reachable tip positions,
-  failures marked), written at the end.
+- arrays along the sample axis, chunked by `chunk_size`: `index` (the sample number,
+  written with its chunk), `actuation` (N, n_q), `tip_position` (N, 3), `tip_rotation`
+  (N, 3, 3), `converged`, `residual_norm`, `iterations`, `result` (the
+  [`ctr_jax.Result`][] codes) and `last_iterate_tip_position` (the tip of the last
+  Newton iterate: equal to the tip when converged, a location to mark failures at
+  otherwise; not a solution); dimension names `sample`, `actuator`, `axis`, `row`,
+  `column` (for xarray). Samples not yet solved read as the fill values (NaN, −1,
+  False).
+- `done` (one flag per chunk): a chunk's flag is written after all its arrays, so a
+  chunk is finished only when flagged; a chunk written in part by a killed process is
+  solved again, never trusted.
+- the attribute `ctr_jax`: settings (robot description and fingerprint, scheme, seed,
+  bounds, sample count, chunk size, load, solver settings) and versions; `summary`
+  (counts, failure rate, bounding box, reach, throughput), written at the end.
+- beside the store, the plot of the reachable tip positions (3D scatter and three
+  projections, failures marked): `run.zarr` → `run.png`.
 
 A run killed at any moment is finished by the same call with `resume=True`
-(`ctr-jax workspace … --resume`): finished chunks are kept, leftover temporary files
-are removed, the manifest must match, and no sample is solved or stored twice.
-One process per output folder at a time.
+(`ctr-jax workspace … --resume`): only the chunks not flagged done are solved, the
+settings must match, and no sample is stored twice. Runs in the `.npz` layout of
+earlier versions (`manifest.json` and `chunks/chunk-NNNNNN.npz`) are still read by
+[`load_workspace`][]; [`convert_workspace`][] turns one into a store (and then
+`resume=True` finishes it).
 """
 
 import importlib
@@ -69,6 +84,10 @@ _NAMES = {
     "run_demo": "_demo",
     "plot_workspace": "_plot",
     "Progress": "_progress",
+    "AbstractExecutor": "_executors.base",
+    "LocalExecutor": "_executors.local",
+    "DaskExecutor": "_executors.dask",
+    "convert_workspace": "_storage",
     "sample": "_sample",
     "SCHEMES": "_sequences",
     "UnitSequence": "_sequences",
@@ -95,12 +114,16 @@ def __dir__():
 
 
 __all__ = [
+    "AbstractExecutor",
+    "DaskExecutor",
+    "LocalExecutor",
     "PLOT",
     "Progress",
     "SCHEMES",
     "SUMMARY",
     "UnitSequence",
     "WorkspaceResult",
+    "convert_workspace",
     "demo_robot",
     "draw_actuations",
     "grid",

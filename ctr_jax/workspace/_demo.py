@@ -10,10 +10,13 @@ from ._plot import _robot_title, plot_workspace
 from ._sample import sample
 from ._storage import PLOT, WorkspaceResult, _SettingsMismatch
 
+DEMO_STORE = "samples.zarr"
+
 
 def run_demo(out_dir="ctr-jax-demo", *, robot_file=None, samples: int | None = None,
              quiet: bool = False, resume: bool = True) -> WorkspaceResult:
-    """A workspace run that writes `out_dir/workspace.png`: by default of a built-in
+    """A workspace run that writes `out_dir/workspace.png` (and its samples to the Zarr
+    store `out_dir/samples.zarr`): by default of a built-in
     robot (a nitinol rod actuated by its tip moment, under its own weight; 4000 Sobol
     samples, about half a minute on a laptop CPU, compilation included), or of the
     robot in `robot_file` (e.g. `robots/table5_1.toml`; 2000 samples by default;
@@ -45,8 +48,8 @@ def run_demo(out_dir="ctr-jax-demo", *, robot_file=None, samples: int | None = N
     out = Path(out_dir)
     try:
         result = sample(model, samples or default_samples, scheme="sobol", load=load,
-                        chunk_size=500, out=out, resume=resume, quiet=quiet, plot=False,
-                        robot_file=robot_file)
+                        chunk_size=500, out=out / DEMO_STORE, resume=resume,
+                        quiet=quiet, plot=False, robot_file=robot_file)
     except _SettingsMismatch as e:
         raise ValueError(
             f"{out} holds another demo run, which this one cannot finish: {e.details}; "

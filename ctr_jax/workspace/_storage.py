@@ -1,4 +1,6 @@
-"""The storage of a workspace run: folder, manifest, chunks, settings; `load_workspace`."""
+"""The storage of a workspace run: the result, the settings, preparing the Zarr store,
+`load_workspace` (of a store, or of a folder of `.npz` chunks written by earlier
+versions)."""
 
 from __future__ import annotations
 
@@ -6,8 +8,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
-import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -19,7 +19,9 @@ import numpy as np
 
 from .._load import Load
 from .._paths import cannot_write
+from . import _store
 
+# The `.npz` layout of earlier versions (read, not written).
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 SUMMARY = "summary.json"
@@ -36,6 +38,7 @@ _FIELDS = (
     "iterations",
     "last_iterate_tip_position",
 )
+_UNKNOWN_RESULT = -1  # the `result` of a failed sample in a run that did not record it
 
 
 # --- results ---------------------------------------------------------------------------
@@ -53,6 +56,9 @@ class WorkspaceResult(eqx.Module):
     - `converged` (N,), `residual_norm` (N,, scaled, dimensionless), `iterations` (N,).
     - `last_iterate_tip_position` (N, 3): the tip of the last Newton iterate (equal to
       `tip_position` where converged; where not, only a place to mark the failure).
+    - `result` (N,): how each sample ended, the integer values of [`ctr_jax.Result`][]
+      (0 converged; −1 for a failure in a run of the `.npz` layout, which did not
+      record why).
     - `base_position` (3,): the robot's base (the pose at $s = 0$).
     - `out`: the output folder, or `None`.
     - `expected_samples`: the run's sample count N (`None`: not known). A result read
@@ -67,6 +73,7 @@ class WorkspaceResult(eqx.Module):
     residual_norm: np.ndarray
     iterations: np.ndarray
     last_iterate_tip_position: np.ndarray
+    result: np.ndarray
     base_position: np.ndarray
     out: Path | None = None
     expected_samples: int | None = None
@@ -129,7 +136,7 @@ class WorkspaceResult(eqx.Module):
 def _concatenate(parts: list[dict[str, np.ndarray]], base, num_actuators, out,
                  expected=None):
     if parts:
-        data = {k: np.concatenate([p[k] for p in parts]) for k in _FIELDS}
+        data = {k: np.concatenate([p[k] for p in parts]) for k in _store.FIELDS}
     else:
         data = {
             "index": np.zeros(0, np.int64),
@@ -140,59 +147,16 @@ def _concatenate(parts: list[dict[str, np.ndarray]], base, num_actuators, out,
             "residual_norm": np.zeros(0),
             "iterations": np.zeros(0, np.int64),
             "last_iterate_tip_position": np.zeros((0, 3)),
+            "result": np.zeros(0, np.int32),
         }
     return WorkspaceResult(**data, base_position=np.asarray(base), out=out,
                            expected_samples=expected)
 
 
-# --- solving a chunk ---------------------------------------------------------------------
+# --- settings -----------------------------------------------------------------------------
 
 
-_RESULT_FIELDS = _FIELDS[2:]  # what a solve fills in
-
-
-# --- the output folder -------------------------------------------------------------------
-
-
-def _chunk_path(out: Path, k: int) -> Path:
-    return out / CHUNKS / f"chunk-{k:06d}.npz"
-
-
-def _write_atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-def _write_json(path: Path, data) -> None:
-    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
-    _write_atomic(path, lambda f: f.write(text.encode()))
-
-
-def _write_chunk(out: Path, k: int, data: dict[str, np.ndarray]) -> None:
-    _write_atomic(_chunk_path(out, k), lambda f: np.savez(f, **data))
-
-
-def _read_chunk(out: Path, k: int, expected: np.ndarray) -> dict[str, np.ndarray] | None:
-    """A finished chunk, or None if it is missing or not the expected samples."""
-    path = _chunk_path(out, k)
-    if not path.exists():
-        return None
-    try:
-        with np.load(path) as f:
-            data = {name: f[name] for name in _FIELDS}
-    except Exception:  # a damaged file is redone, not trusted
-        return None
-    if not np.array_equal(data["index"], expected):
-        return None
-    return data
+_RESULT_FIELDS = _store.FIELDS[2:]  # what a solve fills in
 
 
 def _fingerprint(model) -> str:
@@ -246,60 +210,61 @@ def _version() -> str:
     return __version__
 
 
-def _prepare_folder(out: Path, settings: dict, resume: bool, base, robot_file) -> None:
-    manifest = out / MANIFEST
+# --- the output store ----------------------------------------------------------------------
+
+
+def _prepare_store(out: Path, settings: dict, resume: bool, base, robot_file,
+                   num_actuators: int, actuator_labels=None) -> np.ndarray:
+    """Create the store of a new run, or check the stored settings of a resumed one;
+    returns which chunks are already finished (bool per chunk)."""
+    num, chunk = settings["samples"], settings["chunk_size"]
+    if (out / MANIFEST).exists():
+        raise ValueError(
+            f"out = {str(out)!r} holds a run in the .npz layout of earlier versions "
+            f"({MANIFEST}); read it with load_workspace, or convert it to a Zarr store "
+            "with workspace.convert_workspace and resume that"
+        )
+    if _store.is_store(out):
+        if not resume:
+            raise ValueError(
+                f"out = {str(out)!r} already holds a workspace run (a Zarr store); pass "
+                "resume=True (--resume) to finish it, or choose another folder"
+            )
+        try:
+            old = _store.read_record(out)
+        except ValueError:
+            raise
+        except Exception as e:
+            raise ValueError(f"{out}: cannot read the store's attributes ({e})") from None
+        _check_manifest(out, old, settings)
+        return _store.finished_chunks(out, num, chunk)
     try:
         out.mkdir(parents=True, exist_ok=True)
-        (out / CHUNKS).mkdir(exist_ok=True)
     except OSError as e:
         raise ValueError(
             f"out = {str(out)!r}: cannot create the output folder ({e.strerror or e})"
         ) from None
-    for folder in (out, out / CHUNKS):  # before any solving, not at the first chunk
-        reason = cannot_write(folder)
-        if reason:
-            raise ValueError(f"out = {str(out)!r}: the folder {folder} {reason}")
-    if manifest.exists():
-        if not resume:
-            raise ValueError(
-                f"out = {str(out)!r} already holds a workspace run ({MANIFEST}); pass "
-                "resume=True (--resume) to finish it, or choose another folder"
-            )
-        try:
-            old = json.loads(manifest.read_text())
-        except (OSError, ValueError) as e:
-            raise ValueError(f"{manifest}: cannot read the manifest ({e})") from None
-        _check_manifest(manifest, old, settings)
-        for tmp in (out / CHUNKS).glob(".chunk-*.tmp-*"):
-            tmp.unlink(missing_ok=True)  # a write interrupted by a kill
-        return
-    if any((out / CHUNKS).glob("chunk-*.npz")):
-        raise ValueError(
-            f"out = {str(out)!r}: chunk files but no {MANIFEST}; not a run this can resume"
-        )
-    record = {
-        "format_version": FORMAT_VERSION,
-        "ctr_jax_version": _version(),
-        "jax_version": jax.__version__,
-        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "settings": settings,
-        "fields": list(_FIELDS),
-        "base_position": np.asarray(base).tolist(),
-        "robot_file": None if robot_file is None else str(robot_file),
-    }
+    reason = cannot_write(out)  # before any solving, not at the first chunk
+    if reason:
+        raise ValueError(f"out = {str(out)!r}: the folder {out} {reason}")
+    if any(out.iterdir()):
+        raise ValueError(f"out = {str(out)!r}: the folder is not empty and holds no "
+                         "workspace run; choose another folder")
+    record = _store.new_record(settings, base, robot_file, _version())
     try:
-        _write_json(manifest, record)
+        _store.create(out, record, num, chunk, num_actuators, actuator_labels)
     except OSError as e:
         raise ValueError(
             f"out = {str(out)!r}: the output folder is not writable ({e.strerror or e})"
         ) from None
+    return np.zeros(math.ceil(num / chunk), bool)
 
 
 def _check_manifest(path: Path, old: dict, settings: dict) -> None:
-    if old.get("format_version") != FORMAT_VERSION:
+    if old.get("format_version") != _store.FORMAT_VERSION:
         raise ValueError(
             f"{path}: format_version {old.get('format_version')!r}, this version "
-            f"writes {FORMAT_VERSION}; start a new folder"
+            f"writes {_store.FORMAT_VERSION}; start a new folder"
         )
     diff = _differences(old.get("settings", {}), settings)
     if diff:
@@ -347,11 +312,12 @@ def _short(value) -> str:
 
 
 def load_workspace(out) -> WorkspaceResult:
-    """Read the samples of a (finished or partial) workspace run from its folder.
+    """Read the samples of a (finished or partial) workspace run.
 
     **Arguments:**
 
-    - `out`: the output folder of [`sample`][] or `ctr-jax workspace`.
+    - `out`: the Zarr store of [`sample`][] or `ctr-jax workspace`, or the output
+      folder of a run in the `.npz` layout of earlier versions.
 
     **Returns:** a [`WorkspaceResult`][] with the samples of every finished chunk. When
     some are missing (an interrupted run) or damaged (unreadable, or not the samples
@@ -360,10 +326,35 @@ def load_workspace(out) -> WorkspaceResult:
     (`ctr-jax workspace ... --resume` solves them again).
     """
     out = Path(out)
+    if _store.is_store(out):
+        return _load_store(out)
+    if (out / MANIFEST).exists():
+        return _load_npz(out)
+    raise ValueError(f"{out}: neither a Zarr store nor a folder with {MANIFEST}; not a "
+                     "workspace run")
+
+
+def _load_store(out: Path) -> WorkspaceResult:
+    record = _store.read_record(out)
+    settings = record["settings"]
+    chunk, num = settings["chunk_size"], settings["samples"]
+    finished = _store.finished_chunks(out, num, chunk)
+    data = _store.read_chunks(out, np.flatnonzero(finished), num, chunk)
+    summary = _store.read_summary(out) or {}
+    base = summary.get("base_position", record.get("base_position", [0.0, 0.0, 0.0]))
+    result = WorkspaceResult(**data, base_position=np.asarray(base), out=out,
+                             expected_samples=num)
+    absent = np.flatnonzero(~finished).tolist()
+    if absent:
+        _warn_missing(out, num, result.num_samples, absent, [])
+    return result
+
+
+def _load_npz(out: Path) -> WorkspaceResult:
     try:
         manifest = json.loads((out / MANIFEST).read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{out}: no {MANIFEST}; not a workspace run") from None
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{out / MANIFEST}: cannot read the manifest ({e})") from None
     settings = manifest["settings"]
     chunk, num = settings["chunk_size"], settings["samples"]
     parts, absent, damaged = [], [], []
@@ -380,15 +371,81 @@ def load_workspace(out) -> WorkspaceResult:
         base = json.loads(summary_path.read_text()).get("base_position", base)
     result = _concatenate(parts, base, settings["robot"]["num_actuators"], out, num)
     if absent or damaged:
-        what = [f"{len(ks)} {kind} ({_chunk_list(ks)})"
-                for kind, ks in (("missing", absent), ("damaged", damaged)) if ks]
-        warnings.warn(
-            f"{out}: {num - result.num_samples:,} of {num:,} samples are not in the "
-            f"result; chunks {' and '.join(what)}; run the same workspace command "
-            "with --resume to solve them", UserWarning, stacklevel=2)
+        _warn_missing(out, num, result.num_samples, absent, damaged)
     return result
+
+
+def _warn_missing(out, num, present, absent, damaged):
+    what = [f"{len(ks)} {kind} ({_chunk_list(ks)})"
+            for kind, ks in (("missing", absent), ("damaged", damaged)) if ks]
+    warnings.warn(
+        f"{out}: {num - present:,} of {num:,} samples are not in the result; chunks "
+        f"{' and '.join(what)}; run the same workspace command with --resume to solve "
+        "them", UserWarning, stacklevel=3)
+
+
+# --- the .npz layout of earlier versions ----------------------------------------------------
+
+
+def _chunk_path(out: Path, k: int) -> Path:
+    return out / CHUNKS / f"chunk-{k:06d}.npz"
+
+
+def _read_chunk(out: Path, k: int, expected: np.ndarray) -> dict[str, np.ndarray] | None:
+    """A finished chunk, or None if it is missing or not the expected samples."""
+    path = _chunk_path(out, k)
+    if not path.exists():
+        return None
+    try:
+        with np.load(path) as f:
+            data = {name: f[name] for name in _FIELDS}
+    except Exception:  # a damaged file is redone, not trusted
+        return None
+    if not np.array_equal(data["index"], expected):
+        return None
+    data["result"] = np.where(data["converged"], 0, _UNKNOWN_RESULT).astype(np.int32)
+    return data
 
 
 def _chunk_list(ks: list[int], shown: int = 6) -> str:
     text = ", ".join(str(k) for k in ks[:shown])
     return text + (f", … ({len(ks) - shown} more)" if len(ks) > shown else "")
+
+
+def convert_workspace(folder, out) -> Path:
+    """Copy a run in the `.npz` layout of earlier versions (finished or partial) into a
+    new Zarr store; `sample(..., out=out, resume=True)` with the run's settings then
+    solves only the chunks it lacked.
+
+    **Arguments:**
+
+    - `folder`: the old run's folder (`manifest.json`, `chunks/`).
+    - `out`: the new store (must not exist, or be an empty folder).
+
+    **Returns:** the store's path. The `result` of a failed sample, not recorded by the
+    old layout, is −1.
+    """
+    folder, out = Path(folder), Path(out)
+    try:
+        manifest = json.loads((folder / MANIFEST).read_text())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{folder}: not a run in the .npz layout ({e})") from None
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{folder / MANIFEST}: format_version "
+                         f"{manifest.get('format_version')!r}, expected {FORMAT_VERSION}")
+    if _store.is_store(out) or (out.exists() and any(out.iterdir())):
+        raise ValueError(f"out = {str(out)!r} exists and is not empty")
+    settings = manifest["settings"]
+    chunk, num = settings["chunk_size"], settings["samples"]
+    record = _store.new_record(settings, manifest.get("base_position", [0.0, 0.0, 0.0]),
+                               manifest.get("robot_file"), _version())
+    record["converted_from"] = {"folder": str(folder),
+                                "ctr_jax_version": manifest.get("ctr_jax_version")}
+    out.mkdir(parents=True, exist_ok=True)
+    _store.create(out, record, num, chunk, settings["robot"]["num_actuators"])
+    for k in range(math.ceil(num / chunk)):
+        start = k * chunk
+        data = _read_chunk(folder, k, np.arange(start, min(start + chunk, num)))
+        if data is not None:
+            _store.write_chunk(str(out), k, start, data)
+    return out
