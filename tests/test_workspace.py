@@ -651,3 +651,159 @@ def test_a_robot_without_bounds_needs_them_from_the_user():
     q = workspace.draw_actuations(tendon, 50, bounds=(lo - 1.0, hi))
     assert q.shape == (50, 6)
     assert np.all(q >= 0.0) and np.all(q <= 2.0)
+
+
+# --- executors and lost processes -----------------------------------------------------------
+# On the built-in demo robot (its class is importable by worker processes), 10 chunks of
+# 32 samples, one compiled chunk solver per process.
+
+DEMO_SAMPLES, DEMO_CHUNK = 320, 32
+
+
+def demo_run(**kwargs):
+    model, load, _, _ = workspace.demo_robot()
+    return workspace.sample(model, DEMO_SAMPLES, load=load, chunk_size=DEMO_CHUNK, seed=3,
+                            quiet=True, plot=False,
+                            integrator=ctr_jax.FixedStep(steps_per_segment=8), **kwargs)
+
+
+@pytest.fixture(scope="module")
+def demo_reference():
+    """The demo run in this process, chunk after chunk on one device."""
+    return demo_run(devices=1)
+
+
+@pytest.fixture(scope="module")
+def dask_cache(tmp_path_factory):
+    """The workers' shared compilation cache (this process compiles afresh)."""
+    return tmp_path_factory.mktemp("dask-cache")
+
+
+def assert_every_sample_once(out, what):
+    root = zarr.open_group(str(out), mode="r")
+    assert root["done"][:].all(), f"{what}: every chunk is finished"
+    np.testing.assert_array_equal(root["index"][:], np.arange(DEMO_SAMPLES),
+                                  err_msg=f"{what}: every sample index exactly once")
+
+
+@pytest.fixture(scope="module")
+def dask_client():
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None,
+                                  env={"CTR_JAX_NO_CACHE": ""}) as cluster, \
+            distributed.Client(cluster) as client:
+        yield client
+
+
+def test_dask_run_survives_a_killed_worker(dask_client, dask_cache, demo_reference,
+                                           tmp_path, monkeypatch, caplog):
+    """SIGKILL one of two workers while it solves a chunk: Dask runs that chunk again
+    elsewhere, the run completes with every sample once, equal to the local run."""
+    import signal
+
+    import ctr_jax.workspace._sample as sampling
+
+    finished, killed = [], []
+
+    def kill_a_busy_worker(k):
+        finished.append(k)
+        if killed:
+            return
+        busy = [w for w, keys in sorted(dask_client.processing().items()) if keys]
+        if busy:
+            pids = dask_client.run(os.getpid, workers=busy[:1])
+            killed.append(pids[busy[0]])
+            os.kill(pids[busy[0]], signal.SIGKILL)
+
+    monkeypatch.setattr(sampling, "_on_chunk_written", kill_a_busy_worker)
+    out = tmp_path / "dask.zarr"
+    executor = workspace.DaskExecutor(client=dask_client, compilation_cache=dask_cache)
+    with caplog.at_level("WARNING", logger="ctr_jax.workspace"):
+        result = demo_run(out=out, executor=executor)
+    assert killed, "a worker was killed while it solved a chunk"
+    assert sorted(finished) == list(range(DEMO_SAMPLES // DEMO_CHUNK)), (
+        "each chunk reported finished once")
+    assert "lost worker" in caplog.text, "the lost worker is logged"
+    assert_every_sample_once(out, "run with a killed worker")
+    assert_same(result, demo_reference, "Dask run with a killed worker")
+    assert summary_of(out)["this_run"]["executor"] == "dask"
+
+
+_KILLED_CLIENT = """
+import os, signal, sys
+sys.path.insert(0, {tests!r})
+import jax
+jax.config.update("jax_enable_x64", True)
+import ctr_jax.workspace._sample as sampling
+from ctr_jax import workspace
+import test_workspace as t
+{kill}
+t.demo_run(out={out!r}, executor={executor})
+"""
+_KILL_AFTER_FIRST_CHUNK = """
+sampling._on_chunk_written = lambda k: os.kill(os.getpid(), signal.SIGKILL)
+"""
+_KILL_AT_WRITE = """
+import zarr
+calls = [0]
+setitem = zarr.Array.__setitem__
+def killing_setitem(self, key, value):
+    calls[0] += 1
+    if calls[0] == {at}:
+        os.kill(os.getpid(), signal.SIGKILL)
+    setitem(self, key, value)
+zarr.Array.__setitem__ = killing_setitem
+"""
+
+
+def run_killed(tmp_path, kill, executor):
+    out = tmp_path / "killed.zarr"
+    script = _KILLED_CLIENT.format(tests=str(Path(__file__).parent), kill=kill,
+                                   out=str(out), executor=executor)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=300, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert proc.returncode == -9, proc.stderr[-3000:]
+    return out
+
+
+def test_killed_dask_client_is_resumed(dask_client, dask_cache, demo_reference, tmp_path):
+    """The client of a Dask run killed (SIGKILL) after its first chunk; the cluster
+    goes on (tasks already running finish their chunks); resuming solves the rest."""
+    address = dask_client.scheduler.address
+    out = run_killed(tmp_path, _KILL_AFTER_FIRST_CHUNK,
+                     f"workspace.DaskExecutor(scheduler={address!r}, "
+                     f"compilation_cache={str(dask_cache)!r})")
+    done = zarr.open_group(str(out), mode="r")["done"][:]
+    assert 0 < done.sum() < done.size, "killed in the middle of the run"
+    executor = workspace.DaskExecutor(client=dask_client, compilation_cache=dask_cache)
+    result = demo_run(out=out, executor=executor, resume=True)
+    assert_every_sample_once(out, "resumed after a killed client")
+    assert_same(result, demo_reference, "Dask run resumed after a killed client")
+
+
+def test_local_run_killed_at_a_random_moment(demo_reference, tmp_path):
+    """kill -9 of a local run at a random one of its array writes (inside a chunk's
+    write, or between chunks); resuming finishes it, equal to an uninterrupted run."""
+    from ctr_jax.workspace import _store
+
+    writes = (DEMO_SAMPLES // DEMO_CHUNK) * (len(_store.FIELDS) + 1)  # arrays, then flag
+    at = int(np.random.default_rng().integers(1, writes + 1))
+    out = run_killed(tmp_path, _KILL_AT_WRITE.format(at=at), "None")
+    result = demo_run(out=out, resume=True, devices=1)
+    assert_every_sample_once(out, f"resumed after a kill at write {at}")
+    assert_same(result, demo_reference, f"local run killed at write {at}, resumed")
+
+
+def test_dask_executor_needs_its_extra(tmp_path, monkeypatch):
+    from ctr_jax.cli import CliError
+
+    monkeypatch.setitem(sys.modules, "distributed", None)  # as if not installed
+    with pytest.raises(ImportError, match=r'pip install "ctr_jax\[distributed\]"'):
+        workspace.DaskExecutor(2)
+    args = parse(["workspace", str(rod_toml(tmp_path)), "--samples", "8", "--out",
+                  str(tmp_path / "o"), "--workers", "2"])
+    with pytest.raises(CliError, match=r"ctr_jax\[distributed\]"):
+        cmd_workspace(args)
+    with pytest.raises(ValueError, match="give one of workers, scheduler or client"):
+        workspace.DaskExecutor()

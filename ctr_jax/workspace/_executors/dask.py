@@ -122,9 +122,14 @@ class DaskExecutor(AbstractExecutor):
                 for f in finished:
                     k = futures.pop(f)
                     if f.status == "finished":
-                        on_done(f.result())
+                        chunk_done = f.result()
+                        # Released at once: a result still held on a worker that dies
+                        # would be computed again.
+                        f.release()
+                        on_done(chunk_done)
                         continue
                     error = f.exception()
+                    f.release()
                     if attempts[k] >= self.max_attempts:
                         raise RuntimeError(
                             f"chunk {k} failed {attempts[k]} times; last: "
@@ -134,6 +139,7 @@ class DaskExecutor(AbstractExecutor):
                                    attempts[k] + 1, self.max_attempts)
                     submit(k)
                     pending = set(futures)
+                del finished
                 known = self._check_workers(client, known)
         finally:
             if cluster is not None:
