@@ -17,6 +17,11 @@ are compared to a tight SciPy reference.
     python benchmarks/workspace.py                  # ~3 minutes on 2 cores
     python benchmarks/workspace.py --samples 8192 --scipy-samples 100
     python benchmarks/workspace.py --robot ctr
+    python benchmarks/workspace.py --executor dask --workers 2 --samples 100000
+
+`--executor dask` compares, writing the same Zarr store, the local executor on 2 CPU
+devices (a subprocess) with a Dask `LocalCluster` of `--workers` processes (one device
+each), both warmed up first (compilation apart): the distributed path's overhead.
 
 Two CPU devices are measured in a subprocess with
 `XLA_FLAGS=--xla_force_host_platform_device_count=2` (XLA fixes the device count at
@@ -29,6 +34,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -180,8 +186,73 @@ def scipy_throughput(actuations, rtol, atol, robot="rod", method="RK45"):
 
 
 def worker(args):
+    if args.executor == "local":  # the store-writing comparison's local side
+        print("RESULT " + json.dumps(store_run(args, None)))
+        return
     out = jax_throughput(args.samples, args.chunks, args.devices, args.robot)
     print("RESULT " + json.dumps({str(k): v for k, v in out.items()}))
+
+
+def store_run(args, client):
+    """Seconds and samples/s of a warm run of `args.samples` into a new store, on the
+    local executor (`client` None: this process's devices) or Dask (`client`)."""
+    import shutil
+    import tempfile
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from ctr_jax import workspace
+
+    model, load, integrator = build(args.robot)
+    executor = (lambda: None) if client is None else (
+        lambda: workspace.DaskExecutor(client=client))
+    chunk = args.chunks[0]
+    folder = Path(tempfile.mkdtemp(prefix="ws-bench-"))
+    try:
+        kwargs = dict(load=load, integrator=integrator, chunk_size=chunk, quiet=True,
+                      plot=False)
+        t0 = time.perf_counter()
+        # Warm-up: a run of the same size (every bucket size compiled on every worker).
+        workspace.sample(model, args.samples, seed=1, out=folder / "warm.zarr",
+                         executor=executor(), **kwargs)
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        r = workspace.sample(model, args.samples, seed=2, out=folder / "run.zarr",
+                             executor=executor(), **kwargs)
+        seconds = time.perf_counter() - t0
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return {"seconds": seconds, "samples_per_s": args.samples / seconds,
+            "warm_up_s": compile_s, "failure_rate": r.failure_rate}
+
+
+def compare_executors(args):
+    import distributed
+
+    print(f"{os.cpu_count()} CPU cores; {args.samples:,} samples of the {args.robot} "
+          f"robot, chunks of {args.chunks[0]}, into a Zarr store; warm runs")
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
+                        " --xla_force_host_platform_device_count=2").strip()
+    proc = subprocess.run(
+        [sys.executable, __file__, "--worker", "--executor", "local", "--robot", args.robot,
+         "--samples", str(args.samples), "--chunks", str(args.chunks[0])],
+        env=env, capture_output=True, text=True)
+    line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")]
+    if not line:
+        raise SystemExit("local run failed:\n" + proc.stderr[-3000:])
+    local = json.loads(line[0][7:])
+    print(f"  local, 2 CPU devices:      {local['samples_per_s']:9.0f} samples/s  "
+          f"({local['seconds']:.1f} s; warm-up {local['warm_up_s']:.1f} s)")
+    with distributed.LocalCluster(n_workers=args.workers, threads_per_worker=1,
+                                  processes=True, dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        dask = store_run(args, client)
+    print(f"  Dask, {args.workers} workers x 1 device: {dask['samples_per_s']:9.0f} "
+          f"samples/s  ({dask['seconds']:.1f} s; warm-up {dask['warm_up_s']:.1f} s)")
+    print(f"  overhead of the Dask path: {100 * (dask['seconds'] / local['seconds'] - 1):+.1f} %"
+          " (time against the local executor, same run)")
 
 
 def main():
@@ -193,11 +264,19 @@ def main():
                    help="chunk sizes per device")
     p.add_argument("--scipy-samples", type=int, default=None,
                    help="samples of the SciPy loop (default 40 for rod, 20 for ctr)")
+    p.add_argument("--executor", choices=("local", "dask"), default=None,
+                   help="dask: the local executor against a Dask LocalCluster, both "
+                   "writing a Zarr store")
+    p.add_argument("--workers", type=int, default=2, help="Dask workers (default 2)")
     p.add_argument("--devices", type=int, default=1, help=argparse.SUPPRESS)
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.worker:
         return worker(args)
+    if args.executor == "dask":
+        if args.chunks == [64, 256, 1024]:
+            args.chunks = [1024]
+        return compare_executors(args)
     if args.scipy_samples is None:
         args.scipy_samples = 40 if args.robot == "rod" else 20
 

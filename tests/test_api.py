@@ -40,6 +40,7 @@ RESULTS = [
     ("ctr_jax.realtime", "RealtimeResult"),
     ("ctr_jax.stability", "Stability"),
     ("ctr_jax.workspace", "WorkspaceResult"),
+    ("ctr_jax.workspace", "SweepResult"),
 ]
 
 

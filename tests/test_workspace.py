@@ -374,6 +374,28 @@ def test_resume_checks_the_manifest(tmp_path):
     assert again.complete and again.num_samples == CHUNK
 
 
+def test_design_sweep_in_one_store(tmp_path):
+    """A sweep over the moment limit: one store, a group per value, each run the
+    workspace of that design; the reach plot beside the store."""
+    values = [0.1, 0.2]
+    out = tmp_path / "sweep.zarr"
+    kwargs = dict(chunk_size=CHUNK, integrator=INTEGRATOR, devices=1, seed=2)
+    result = workspace.sweep(lambda m: moment_rod(max_moment=m), values, CHUNK,
+                             name="moment limit (N m)", out=out, **kwargs)
+    root = zarr.open_group(str(out), mode="r")
+    np.testing.assert_array_equal(root["parameter"][:], values)
+    assert sorted(root.group_keys()) == ["run-000", "run-001"]
+    for v, got in zip(values, result.runs):
+        alone = run(moment_rod(max_moment=v), CHUNK, seed=2)
+        assert_same(got, alone, f"the sweep's run at {v}")
+        assert np.abs(got.actuation).max() <= v, "samples inside that design's limits"
+    np.testing.assert_allclose(result.reach(), [r.summary()["reach"] for r in result.runs])
+    assert (tmp_path / "sweep.png").stat().st_size > 5_000, "the reach plot"
+    again = workspace.sweep(lambda m: moment_rod(max_moment=m), values, CHUNK, out=out,
+                            name="moment limit (N m)", resume=True, plot=False, **kwargs)
+    assert_same(again.runs[1], result.runs[1], "a finished sweep resumed")
+
+
 # --- failures -----------------------------------------------------------------------------
 
 

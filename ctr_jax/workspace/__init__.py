@@ -65,6 +65,10 @@ ctr-jax (`zarr.open(out)`, `xarray.open_zarr(out, consolidated=False)`):
 - beside the store, the plot of the reachable tip positions (3D scatter and three
   projections, failures marked): `run.zarr` → `run.png`.
 
+**Design sweeps.** [`sweep`][] samples the workspace of a robot at each value of a
+design parameter (a tube's precurvature, a curved length, …) into one store (a group
+per value) and plots the reach against the parameter: see [`SweepResult`][].
+
 A run killed at any moment is finished by the same call with `resume=True`
 (`ctr-jax workspace … --resume`): only the chunks not flagged done are solved, the
 settings must match, and no sample is stored twice. Runs in the `.npz` layout of
@@ -88,6 +92,9 @@ _NAMES = {
     "LocalExecutor": "_executors.local",
     "DaskExecutor": "_executors.dask",
     "convert_workspace": "_storage",
+    "SweepResult": "_sweep",
+    "plot_reach": "_sweep",
+    "sweep": "_sweep",
     "sample": "_sample",
     "SCHEMES": "_sequences",
     "UnitSequence": "_sequences",
@@ -121,6 +128,7 @@ __all__ = [
     "Progress",
     "SCHEMES",
     "SUMMARY",
+    "SweepResult",
     "UnitSequence",
     "WorkspaceResult",
     "convert_workspace",
@@ -129,9 +137,11 @@ __all__ = [
     "grid",
     "halton",
     "load_workspace",
+    "plot_reach",
     "plot_workspace",
     "resolve_bounds",
     "run_demo",
     "sample",
     "sobol",
+    "sweep",
 ]
