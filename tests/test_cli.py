@@ -245,11 +245,11 @@ def test_read_only_workspace_folder_is_refused_before_solving(tmp_path, monkeypa
     real = _paths.cannot_write
     monkeypatch.setattr(_paths, "cannot_write", lambda f: (
         "cannot be written (Read-only file system)" if f == out else real(f)))
-    import ctr_jax.workspace._sample as sampling
     import ctr_jax.workspace._storage as storage
+    from ctr_jax.workspace._executors.base import ChunkJob
 
     monkeypatch.setattr(storage, "cannot_write", _paths.cannot_write)
-    monkeypatch.setattr(sampling, "solve_batch", lambda *a, **k: pytest.fail("solved first"))
+    monkeypatch.setattr(ChunkJob, "solve", lambda *a, **k: pytest.fail("solved first"))
     assert main(["workspace", ROBOT, "-n", "4", "--out", str(out), "--resume"]) == 2
 
 
