@@ -817,6 +817,23 @@ def test_local_run_killed_at_a_random_moment(demo_reference, tmp_path):
     assert_same(result, demo_reference, f"local run killed at write {at}, resumed")
 
 
+def test_dask_task_that_raises_is_retried_then_fails(dask_client, dask_cache, tmp_path,
+                                                      caplog):
+    from ctr_jax.workspace._executors.base import ChunkJob
+
+    model, load, _, _ = workspace.demo_robot()
+    job = ChunkJob(model, load, ctr_jax.FixedStep(steps_per_segment=8), ctr_jax.Newton(),
+                   DEMO_CHUNK, str(tmp_path / "never.zarr"))
+    executor = workspace.DaskExecutor(client=dask_client, compilation_cache=dask_cache,
+                                      max_attempts=2)
+    bad = np.zeros((4, 5))  # not the robot's two actuators: the task raises
+    with caplog.at_level("WARNING", logger="ctr_jax.workspace"), \
+            pytest.raises(RuntimeError, match=r"chunk 0 failed 2 times; last: ValueError"):
+        executor.run(job, [0], lambda k: (0, bad), lambda done: pytest.fail("finished"))
+    assert "chunk 0 failed (ValueError" in caplog.text
+    assert "submitting it again (attempt 2 of 2)" in caplog.text
+
+
 def test_dask_executor_needs_its_extra(tmp_path, monkeypatch):
     from ctr_jax.cli import CliError
 
