@@ -834,6 +834,35 @@ def test_dask_task_that_raises_is_retried_then_fails(dask_client, dask_cache, tm
     assert "submitting it again (attempt 2 of 2)" in caplog.text
 
 
+def test_command_line_executor_flags(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("distributed")
+    seen = {}
+
+    def fake_sample(model, samples, **kwargs):
+        seen.update(kwargs)
+        raise Killed
+
+    monkeypatch.setattr(workspace, "sample", fake_sample)
+    base = ["workspace", str(rod_toml(tmp_path)), "--samples", "8", "--out",
+            str(tmp_path / "o.zarr")]
+    with pytest.raises(Killed):
+        cmd_workspace(parse([*base, "--scheduler", "tcp://127.0.0.1:1",
+                             "--compilation-cache", str(tmp_path / "c")]))
+    executor = seen["executor"]
+    assert isinstance(executor, workspace.DaskExecutor)
+    assert executor.scheduler == "tcp://127.0.0.1:1" and executor.workers is None
+    assert executor.compilation_cache == str(tmp_path / "c")
+    with pytest.raises(Killed):
+        cmd_workspace(parse([*base, "--workers", "3"]))
+    assert seen["executor"].workers == 3
+    with pytest.raises(Killed):
+        cmd_workspace(parse(base))
+    assert seen["executor"] is None, "the local executor by default"
+    with pytest.raises(SystemExit):
+        parse([*base, "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"])
+    assert "not allowed with argument" in capsys.readouterr().err
+
+
 def test_dask_executor_needs_its_extra(tmp_path, monkeypatch):
     from ctr_jax.cli import CliError
 
