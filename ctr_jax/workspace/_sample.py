@@ -184,7 +184,8 @@ def sample(
 
     t0 = time.perf_counter()
     try:
-        executor.run(job, todo, inputs, on_done)
+        if todo:  # a finished run starts no cluster
+            executor.run(job, todo, inputs, on_done)
     finally:
         bar.close()
     elapsed = time.perf_counter() - t0
