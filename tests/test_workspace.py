@@ -1,10 +1,11 @@
-"""Workspace sampling: admissible samples, reproducibility, resumable output folders,
-sharding, failures kept, clear errors.
+"""Workspace sampling: admissible samples, reproducibility, resumable Zarr stores,
+sharding, the Dask executor and lost processes, failures kept, clear errors.
 
-Every solve here goes through one of three compiled chunk solvers (the moment-actuated
+Every solve here goes through one of four compiled chunk solvers (the moment-actuated
 rod below with `INTEGRATOR` and chunks of `CHUNK`, the `Rod` with the command line's
-defaults, and the same in a two-device subprocess), so keep `CHUNK` and the settings
-unchanged when adding tests, and ask for at least `CHUNK` samples.
+defaults, the same in a two-device subprocess, and the demo robot of `demo_run` in
+this process, in Dask workers and in killed subprocesses), so keep `CHUNK`, `demo_run`
+and the settings unchanged when adding tests, and ask for at least `CHUNK` samples.
 """
 
 import argparse
