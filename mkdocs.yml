@@ -163,6 +163,7 @@ nav:
       - Jacobians core changes: design-notes/jacobians-core-changes.md
       - Speed: design-notes/speed-changes.md
       - Workspace sampling: design-notes/workspace-changes.md
+      - Workspace store and executors: design-notes/workspace-store.md
       - Sensing and control: design-notes/sensing-and-control-changes.md
       - Dynamics: design-notes/dynamics.md
       - Stability: design-notes/stability.md

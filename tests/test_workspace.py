@@ -1,10 +1,11 @@
-"""Workspace sampling: admissible samples, reproducibility, resumable output folders,
-sharding, failures kept, clear errors.
+"""Workspace sampling: admissible samples, reproducibility, resumable Zarr stores,
+sharding, the Dask executor and lost processes, failures kept, clear errors.
 
-Every solve here goes through one of three compiled chunk solvers (the moment-actuated
+Every solve here goes through one of four compiled chunk solvers (the moment-actuated
 rod below with `INTEGRATOR` and chunks of `CHUNK`, the `Rod` with the command line's
-defaults, and the same in a two-device subprocess), so keep `CHUNK` and the settings
-unchanged when adding tests, and ask for at least `CHUNK` samples.
+defaults, the same in a two-device subprocess, and the demo robot of `demo_run` in
+this process, in Dask workers and in killed subprocesses), so keep `CHUNK`, `demo_run`
+and the settings unchanged when adding tests, and ask for at least `CHUNK` samples.
 """
 
 import argparse
@@ -12,7 +13,6 @@ import io
 import json
 import math
 import os
-import shutil
 import subprocess
 import sys
 import textwrap
@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import zarr
 
 import ctr_jax
 from ctr_jax import AbstractRobotModel, workspace
@@ -207,31 +208,44 @@ def test_tip_moment_gives_circular_arcs():
 # --- the output folder --------------------------------------------------------------------
 
 
-def test_output_folder(tmp_path):
+def summary_of(out):
+    return zarr.open_group(str(out), mode="r").attrs["summary"]
+
+
+def test_output_store(tmp_path):
+    """One Zarr store per run, chunked along the sample axis, settings and the robot
+    in its attributes; readable with zarr and xarray alone."""
+    xr = pytest.importorskip("xarray")
     model = moment_rod()
-    out = tmp_path / "ws"
+    out = tmp_path / "ws.zarr"
     result = run(model, 2 * CHUNK + 1, out=out, scheme="halton", seed=1)
-    manifest = json.loads((out / "manifest.json").read_text())
-    settings = manifest["settings"]
+    root = zarr.open(str(out), mode="r")
+    record = root.attrs["ctr_jax"]
+    settings = record["settings"]
     assert settings["scheme"] == "halton" and settings["seed"] == 1
     assert settings["samples"] == 2 * CHUNK + 1 and settings["chunk_size"] == CHUNK
     assert settings["bounds"]["lower"] == [-0.2, -0.2]
-    assert "version" in " ".join(manifest), "the manifest records versions"
-    chunks = sorted((out / "chunks").glob("chunk-*.npz"))
-    assert len(chunks) == 3, "one file per chunk"
-    with np.load(chunks[-1]) as f:  # readable with NumPy alone
-        assert set(f.files) >= {"actuation", "tip_position", "tip_rotation", "converged",
-                                "residual_norm", "index"}
-        np.testing.assert_array_equal(f["index"], [2 * CHUNK])
-    summary = json.loads((out / "summary.json").read_text())
+    assert settings["robot"]["type"] == "MomentRod", "the robot is described"
+    assert "ctr_jax_version" in record and "zarr_version" in record, "versions recorded"
+    assert root["tip_position"].chunks == (CHUNK, 3), "chunked along the sample axis"
+    assert root["done"][:].tolist() == [True, True, True], "every chunk marked done"
+    np.testing.assert_array_equal(root["index"][:], np.arange(2 * CHUNK + 1))
+    np.testing.assert_array_equal(root["tip_position"][:], result.tip_position)
+    np.testing.assert_array_equal(root["result"][:], 0, "result codes: all successful")
+    ds = xr.open_zarr(str(out), consolidated=False)
+    assert ds.sizes["sample"] == 2 * CHUNK + 1 and ds.sizes["actuator"] == 2
+    assert ds["tip_rotation"].dims == ("sample", "row", "column")
+    np.testing.assert_array_equal(ds["actuation"].values, result.actuation)
+    assert ds.attrs["ctr_jax"]["settings"]["seed"] == 1
+    summary = summary_of(out)
     assert summary["samples"] == 2 * CHUNK + 1 and summary["failed"] == 0
     assert summary["reach"] == pytest.approx(result.summary()["reach"])
+    assert summary["this_run"]["executor"] == "local"
     box = np.array([summary["bounding_box"]["min"], summary["bounding_box"]["max"]])
     np.testing.assert_allclose(box, [result.tip_position.min(0),
                                      result.tip_position.max(0)], err_msg="bounding box")
-    assert (out / "workspace.png").stat().st_size > 10_000, "the plot is written"
-    assert_same(workspace.load_workspace(out), result, "reading the folder back")
-    assert not list(out.rglob("*.tmp-*")), "no temporary files are left"
+    assert (tmp_path / "ws.png").stat().st_size > 10_000, "the plot, beside the store"
+    assert_same(workspace.load_workspace(out), result, "reading the store back")
 
 
 class Killed(Exception):
@@ -255,55 +269,90 @@ def test_killed_and_resumed_run_equals_uninterrupted(tmp_path, monkeypatch):
     with pytest.raises(Killed):
         run(model, n, out=out, seed=11)
     monkeypatch.setattr(sampling, "_on_chunk_written", lambda k: None)
-    assert len(list((out / "chunks").glob("chunk-*.npz"))) == 2
-    assert not (out / "summary.json").exists()
+    root = zarr.open_group(str(out), mode="r+")
+    assert root["done"][:].tolist() == [True, True, False, False, False]
+    assert "summary" not in root.attrs
     # Reading the partial run returns what it has and says so.
     with pytest.warns(UserWarning, match=r"samples are not in the result; chunks 3 "
                       r"missing \(2, 3, 4\); run the same workspace command with --resume"):
         partial = workspace.load_workspace(out)
     assert not partial.complete and partial.num_samples == 2 * CHUNK
     assert partial.missing_ranges() == [(2 * CHUNK, n)]
-    damaged = tmp_path / "damaged"
-    shutil.copytree(out, damaged)
-    (damaged / "chunks" / "chunk-000001.npz").write_bytes(b"not a chunk")
-    with pytest.warns(UserWarning, match=r"3 missing \(2, 3, 4\) and 1 damaged \(1\)"):
-        partial = workspace.load_workspace(damaged)
+    # A kill in the middle of chunk 2's write: its arrays written in part, no flag.
+    root["index"][2 * CHUNK:3 * CHUNK] = np.arange(2 * CHUNK, 3 * CHUNK)
+    root["tip_position"][2 * CHUNK:3 * CHUNK] = 0.0
+    # A torn flag (an empty file) reads as not done: chunk 1 is redone.
+    (out / "done" / "c" / "1").write_bytes(b"")
+    with pytest.warns(UserWarning, match=r"4 missing \(1, 2, 3, 4\)"):
+        partial = workspace.load_workspace(out)
     assert partial.missing_ranges() == [(CHUNK, n)]
-    # A kill in the middle of a write leaves a temporary file behind.
-    (out / "chunks" / ".chunk-000002.npz.tmp-99999").write_bytes(b"half a file")
 
     solved = []
-    from ctr_jax.workspace._sample import _Run
+    from ctr_jax.workspace._executors.base import ChunkJob
 
-    dispatch = _Run.dispatch
+    solve = ChunkJob.solve
 
-    def recording_dispatch(self, k):
-        solved.append(k)
-        return dispatch(self, k)
+    def recording_solve(self, q, devices=None):
+        solved.append(q.shape[0])
+        return solve(self, q, devices)
 
-    monkeypatch.setattr(_Run, "dispatch", recording_dispatch)
+    monkeypatch.setattr(ChunkJob, "solve", recording_solve)
     resumed = run(model, n, out=out, seed=11, resume=True)
-    assert solved == [2, 3, 4], "finished chunks are not solved again"
+    assert solved == [CHUNK, CHUNK, CHUNK, 2], "finished chunks are not solved again"
     assert_same(resumed, reference, "resumed run")
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a complete run reads back without a warning
         whole = workspace.load_workspace(out)
     assert whole.complete and whole.missing_ranges() == []
-    assert_same(whole, reference, "resumed folder")
-    assert not list(out.rglob("*.tmp-*")), "leftover temporary files are removed"
+    assert_same(whole, reference, "resumed store")
 
-    # A lost chunk file is redone, and only it.
-    (out / "chunks" / "chunk-000001.npz").unlink()
+    # A lost chunk is redone, and only it.
+    root["done"][1] = False
     solved.clear()
     again = run(model, n, out=out, seed=11, resume=True)
-    assert solved == [1]
+    assert solved == [CHUNK]
     assert_same(again, reference, "run resumed after losing a chunk")
-    assert json.loads((out / "summary.json").read_text())["samples"] == n
+    assert summary_of(out)["samples"] == n
 
     # Resuming a finished run solves nothing.
     solved.clear()
     run(model, n, out=out, seed=11, resume=True)
     assert solved == []
+
+
+def write_npz_run(folder, result, settings_of):
+    """A run in the `.npz` layout of earlier versions (`manifest.json`, one archive per
+    chunk), from `result`, with every chunk but the last."""
+    (folder / "chunks").mkdir(parents=True)
+    manifest = {"format_version": 1, "settings": settings_of, "base_position": [0, 0, 0]}
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    chunk, fields = settings_of["chunk_size"], ("index", "actuation", "tip_position",
+                                                "tip_rotation", "converged",
+                                                "residual_norm", "iterations",
+                                                "last_iterate_tip_position")
+    for k in range(math.ceil(result.num_samples / chunk) - 1):
+        part = slice(k * chunk, (k + 1) * chunk)
+        np.savez(folder / "chunks" / f"chunk-{k:06d}.npz",
+                 **{f: getattr(result, f)[part] for f in fields})
+
+
+def test_old_npz_runs_are_read_and_converted(tmp_path):
+    model = moment_rod()
+    n = 3 * CHUNK
+    store = tmp_path / "new.zarr"
+    reference = run(model, n, out=store, seed=4, plot=False)
+    settings = zarr.open_group(str(store), mode="r").attrs["ctr_jax"]["settings"]
+    old = tmp_path / "old"
+    write_npz_run(old, reference, settings)
+    with pytest.warns(UserWarning, match=r"1 missing \(2\)"):
+        partial = workspace.load_workspace(old)
+    assert partial.num_samples == 2 * CHUNK
+    np.testing.assert_array_equal(partial.result, 0, "converged samples: result 0")
+    with pytest.raises(ValueError, match="npz layout of earlier versions"):
+        run(model, n, out=old, seed=4, resume=True)
+    converted = workspace.convert_workspace(old, tmp_path / "converted.zarr")
+    finished = run(model, n, out=converted, seed=4, resume=True, plot=False)
+    assert_same(finished, reference, "an old run converted and finished")
 
 
 def test_resume_checks_the_manifest(tmp_path):
@@ -324,6 +373,28 @@ def test_resume_checks_the_manifest(tmp_path):
     lo, hi, _ = workspace.resolve_bounds(model)
     again = run(model, CHUNK, out=out, seed=1, resume=True, bounds=(lo, hi), plot=False)
     assert again.complete and again.num_samples == CHUNK
+
+
+def test_design_sweep_in_one_store(tmp_path):
+    """A sweep over the moment limit: one store, a group per value, each run the
+    workspace of that design; the reach plot beside the store."""
+    values = [0.1, 0.2]
+    out = tmp_path / "sweep.zarr"
+    kwargs = dict(chunk_size=CHUNK, integrator=INTEGRATOR, devices=1, seed=2)
+    result = workspace.sweep(lambda m: moment_rod(max_moment=m), values, CHUNK,
+                             name="moment limit (N m)", out=out, **kwargs)
+    root = zarr.open_group(str(out), mode="r")
+    np.testing.assert_array_equal(root["parameter"][:], values)
+    assert sorted(root.group_keys()) == ["run-000", "run-001"]
+    for v, got in zip(values, result.runs):
+        alone = run(moment_rod(max_moment=v), CHUNK, seed=2)
+        assert_same(got, alone, f"the sweep's run at {v}")
+        assert np.abs(got.actuation).max() <= v, "samples inside that design's limits"
+    np.testing.assert_allclose(result.reach(), [r.summary()["reach"] for r in result.runs])
+    assert (tmp_path / "sweep.png").stat().st_size > 5_000, "the reach plot"
+    again = workspace.sweep(lambda m: moment_rod(max_moment=m), values, CHUNK, out=out,
+                            name="moment limit (N m)", resume=True, plot=False, **kwargs)
+    assert_same(again.runs[1], result.runs[1], "a finished sweep resumed")
 
 
 # --- failures -----------------------------------------------------------------------------
@@ -358,10 +429,11 @@ def test_failures_are_flagged_not_dropped(tmp_path):
     assert not result.converged.any(), "failures are flagged"
     assert np.isnan(result.tip_position).all(), "a failed sample reports no tip position"
     assert not np.any(result.residual_norm <= 1e-10), "a failure reports its residual"
-    summary = json.loads((out / "summary.json").read_text())
+    summary = summary_of(out)
     assert summary["failed"] == CHUNK + 3 and summary["failure_rate"] == 1.0
     assert summary["reach"] is None
-    assert (out / "workspace.png").exists(), "the plot is written even without a tip"
+    assert (tmp_path / "ws.png").exists(), "the plot is written even without a tip"
+    assert np.all(zarr.open(str(out), mode="r")["result"][:] > 0), "why each one failed"
     on_disk = workspace.load_workspace(out)
     assert on_disk.num_samples == CHUNK + 3 and not on_disk.converged.any()
 
@@ -400,7 +472,7 @@ def test_tight_budget_keeps_failures_in_place(tmp_path):
     assert bool(np.all(again.converged)) and int(np.max(again.iterations)) == 0
     np.testing.assert_allclose(again.tip_position, res.tip_position[ok], atol=1e-15,
                                err_msg="a converged sample's tip is that of its root")
-    summary = json.loads((tmp_path / "ws" / "summary.json").read_text())
+    summary = summary_of(tmp_path / "ws")
     assert summary["failed"] == int(failed.sum())
     assert summary["failure_rate"] == pytest.approx(failed.mean())
 
@@ -534,8 +606,7 @@ def test_command_line(tmp_path, capsys):
     printed = capsys.readouterr()
     assert "converged: 8" in printed.out and "samples/s" in printed.out
     assert printed.err == "", "--quiet draws no progress bar"
-    manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["robot_file"] == str(robot)
+    assert zarr.open(str(out), mode="r").attrs["ctr_jax"]["robot_file"] == str(robot)
     args = parse(["workspace", str(robot), "--samples", str(CHUNK), "--out", str(out),
                   "--chunk-size", str(CHUNK), "--resume", "--quiet"])
     assert cmd_workspace(args) == 0, "resuming a finished run"
@@ -603,3 +674,205 @@ def test_a_robot_without_bounds_needs_them_from_the_user():
     q = workspace.draw_actuations(tendon, 50, bounds=(lo - 1.0, hi))
     assert q.shape == (50, 6)
     assert np.all(q >= 0.0) and np.all(q <= 2.0)
+
+
+# --- executors and lost processes -----------------------------------------------------------
+# On the built-in demo robot (its class is importable by worker processes), 10 chunks of
+# 32 samples, one compiled chunk solver per process.
+
+DEMO_SAMPLES, DEMO_CHUNK = 320, 32
+
+
+def demo_run(**kwargs):
+    model, load, _, _ = workspace.demo_robot()
+    return workspace.sample(model, DEMO_SAMPLES, load=load, chunk_size=DEMO_CHUNK, seed=3,
+                            quiet=True, plot=False,
+                            integrator=ctr_jax.FixedStep(steps_per_segment=8), **kwargs)
+
+
+@pytest.fixture(scope="module")
+def demo_reference():
+    """The demo run in this process, chunk after chunk on one device."""
+    return demo_run(devices=1)
+
+
+@pytest.fixture(scope="module")
+def dask_cache(tmp_path_factory):
+    """The workers' shared compilation cache (this process compiles afresh)."""
+    return tmp_path_factory.mktemp("dask-cache")
+
+
+def assert_every_sample_once(out, what):
+    root = zarr.open_group(str(out), mode="r")
+    assert root["done"][:].all(), f"{what}: every chunk is finished"
+    np.testing.assert_array_equal(root["index"][:], np.arange(DEMO_SAMPLES),
+                                  err_msg=f"{what}: every sample index exactly once")
+
+
+@pytest.fixture(scope="module")
+def dask_client():
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None,
+                                  env={"CTR_JAX_NO_CACHE": ""}) as cluster, \
+            distributed.Client(cluster) as client:
+        yield client
+
+
+def test_dask_run_survives_a_killed_worker(dask_client, dask_cache, demo_reference,
+                                           tmp_path, monkeypatch, caplog):
+    """SIGKILL one of two workers while it solves a chunk: Dask runs that chunk again
+    elsewhere, the run completes with every sample once, equal to the local run."""
+    import signal
+
+    import ctr_jax.workspace._sample as sampling
+
+    finished, killed = [], []
+
+    def kill_a_busy_worker(k):
+        finished.append(k)
+        if killed:
+            return
+        busy = [w for w, keys in sorted(dask_client.processing().items()) if keys]
+        if busy:
+            pids = dask_client.run(os.getpid, workers=busy[:1])
+            killed.append(pids[busy[0]])
+            os.kill(pids[busy[0]], signal.SIGKILL)
+
+    monkeypatch.setattr(sampling, "_on_chunk_written", kill_a_busy_worker)
+    out = tmp_path / "dask.zarr"
+    executor = workspace.DaskExecutor(client=dask_client, compilation_cache=dask_cache)
+    with caplog.at_level("WARNING", logger="ctr_jax.workspace"):
+        result = demo_run(out=out, executor=executor)
+    assert killed, "a worker was killed while it solved a chunk"
+    assert sorted(finished) == list(range(DEMO_SAMPLES // DEMO_CHUNK)), (
+        "each chunk reported finished once")
+    assert "lost worker" in caplog.text, "the lost worker is logged"
+    assert_every_sample_once(out, "run with a killed worker")
+    assert_same(result, demo_reference, "Dask run with a killed worker")
+    assert summary_of(out)["this_run"]["executor"] == "dask"
+
+
+_KILLED_CLIENT = """
+import os, signal, sys
+sys.path.insert(0, {tests!r})
+import jax
+jax.config.update("jax_enable_x64", True)
+import ctr_jax.workspace._sample as sampling
+from ctr_jax import workspace
+import test_workspace as t
+{kill}
+t.demo_run(out={out!r}, executor={executor})
+"""
+_KILL_AFTER_FIRST_CHUNK = """
+sampling._on_chunk_written = lambda k: os.kill(os.getpid(), signal.SIGKILL)
+"""
+_KILL_AT_WRITE = """
+import zarr
+calls = [0]
+setitem = zarr.Array.__setitem__
+def killing_setitem(self, key, value):
+    calls[0] += 1
+    if calls[0] == {at}:
+        os.kill(os.getpid(), signal.SIGKILL)
+    setitem(self, key, value)
+zarr.Array.__setitem__ = killing_setitem
+"""
+
+
+def run_killed(tmp_path, kill, executor):
+    out = tmp_path / "killed.zarr"
+    script = _KILLED_CLIENT.format(tests=str(Path(__file__).parent), kill=kill,
+                                   out=str(out), executor=executor)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=300, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert proc.returncode == -9, proc.stderr[-3000:]
+    return out
+
+
+def test_killed_dask_client_is_resumed(dask_client, dask_cache, demo_reference, tmp_path):
+    """The client of a Dask run killed (SIGKILL) after its first chunk; the cluster
+    goes on (tasks already running finish their chunks); resuming solves the rest."""
+    address = dask_client.scheduler.address
+    out = run_killed(tmp_path, _KILL_AFTER_FIRST_CHUNK,
+                     f"workspace.DaskExecutor(scheduler={address!r}, "
+                     f"compilation_cache={str(dask_cache)!r})")
+    done = zarr.open_group(str(out), mode="r")["done"][:]
+    assert 0 < done.sum() < done.size, "killed in the middle of the run"
+    executor = workspace.DaskExecutor(client=dask_client, compilation_cache=dask_cache)
+    result = demo_run(out=out, executor=executor, resume=True)
+    assert_every_sample_once(out, "resumed after a killed client")
+    assert_same(result, demo_reference, "Dask run resumed after a killed client")
+
+
+def test_local_run_killed_at_a_random_moment(demo_reference, tmp_path):
+    """kill -9 of a local run at a random one of its array writes (inside a chunk's
+    write, or between chunks); resuming finishes it, equal to an uninterrupted run."""
+    from ctr_jax.workspace import _store
+
+    writes = (DEMO_SAMPLES // DEMO_CHUNK) * (len(_store.FIELDS) + 1)  # arrays, then flag
+    at = int(np.random.default_rng().integers(1, writes + 1))
+    out = run_killed(tmp_path, _KILL_AT_WRITE.format(at=at), "None")
+    result = demo_run(out=out, resume=True, devices=1)
+    assert_every_sample_once(out, f"resumed after a kill at write {at}")
+    assert_same(result, demo_reference, f"local run killed at write {at}, resumed")
+
+
+def test_dask_task_that_raises_is_retried_then_fails(dask_client, dask_cache, tmp_path,
+                                                      caplog):
+    from ctr_jax.workspace._executors.base import ChunkJob
+
+    model, load, _, _ = workspace.demo_robot()
+    job = ChunkJob(model, load, ctr_jax.FixedStep(steps_per_segment=8), ctr_jax.Newton(),
+                   DEMO_CHUNK, str(tmp_path / "never.zarr"))
+    executor = workspace.DaskExecutor(client=dask_client, compilation_cache=dask_cache,
+                                      max_attempts=2)
+    bad = np.zeros((4, 5))  # not the robot's two actuators: the task raises
+    with caplog.at_level("WARNING", logger="ctr_jax.workspace"), \
+            pytest.raises(RuntimeError, match=r"chunk 0 failed 2 times; last: ValueError"):
+        executor.run(job, [0], lambda k: (0, bad), lambda done: pytest.fail("finished"))
+    assert "chunk 0 failed (ValueError" in caplog.text
+    assert "submitting it again (attempt 2 of 2)" in caplog.text
+
+
+def test_command_line_executor_flags(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("distributed")
+    seen = {}
+
+    def fake_sample(model, samples, **kwargs):
+        seen.update(kwargs)
+        raise Killed
+
+    monkeypatch.setattr(workspace, "sample", fake_sample)
+    base = ["workspace", str(rod_toml(tmp_path)), "--samples", "8", "--out",
+            str(tmp_path / "o.zarr")]
+    with pytest.raises(Killed):
+        cmd_workspace(parse([*base, "--scheduler", "tcp://127.0.0.1:1",
+                             "--compilation-cache", str(tmp_path / "c")]))
+    executor = seen["executor"]
+    assert isinstance(executor, workspace.DaskExecutor)
+    assert executor.scheduler == "tcp://127.0.0.1:1" and executor.workers is None
+    assert executor.compilation_cache == str(tmp_path / "c")
+    with pytest.raises(Killed):
+        cmd_workspace(parse([*base, "--workers", "3"]))
+    assert seen["executor"].workers == 3
+    with pytest.raises(Killed):
+        cmd_workspace(parse(base))
+    assert seen["executor"] is None, "the local executor by default"
+    with pytest.raises(SystemExit):
+        parse([*base, "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"])
+    assert "not allowed with argument" in capsys.readouterr().err
+
+
+def test_dask_executor_needs_its_extra(tmp_path, monkeypatch):
+    from ctr_jax.cli import CliError
+
+    monkeypatch.setitem(sys.modules, "distributed", None)  # as if not installed
+    with pytest.raises(ImportError, match=r'pip install "ctr_jax\[distributed\]"'):
+        workspace.DaskExecutor(2)
+    args = parse(["workspace", str(rod_toml(tmp_path)), "--samples", "8", "--out",
+                  str(tmp_path / "o"), "--workers", "2"])
+    with pytest.raises(CliError, match=r"ctr_jax\[distributed\]"):
+        cmd_workspace(args)
+    with pytest.raises(ValueError, match="give one of workers, scheduler or client"):
+        workspace.DaskExecutor()
