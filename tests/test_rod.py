@@ -304,12 +304,14 @@ def test_newton_step_chord_correction():
 
 def test_no_load_and_an_explicit_zero_load_share_one_program():
     rod = cj.Rod.from_material(0.2, 1e-3, 60e9, shear_modulus=23e9)
+    # A step count no other test uses: the first solve below must compile.
+    steps = cj.FixedStep(steps_per_segment=13)
     traces = lambda: eqx.debug.get_num_traces(solve_module._solve.__wrapped__)  # noqa: E731
     before = traces()
-    a = cj.solve(rod)
+    a = cj.solve(rod, integrator=steps)
     after_first = traces()
-    b = cj.solve(rod, None, cj.Load())
-    c = cj.solve(rod, None, cj.Load(tip_force=[0.1, 0.0, 0.0]))
+    b = cj.solve(rod, None, cj.Load(), integrator=steps)
+    c = cj.solve(rod, None, cj.Load(tip_force=[0.1, 0.0, 0.0]), integrator=steps)
     assert after_first == before + 1 and traces() == after_first
     np.testing.assert_array_equal(a.tip_position, b.tip_position)
     assert float(c.tip_position[0]) > 0.0
