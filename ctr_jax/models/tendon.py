@@ -950,18 +950,20 @@ def tendon_layout(routes, ends, length, cross_section_radius, *, owner, carrier,
     if ends_np is None or length_np is None:
         raise ValueError(f"{owner} must be built from concrete tendon ends")
     length_f = float(length_np)
-    early = []
     for i, end in enumerate(ends_np.tolist()):
         if not (0.0 < end <= length_f * (1 + 1e-12)):
             raise ValueError(
                 f"ends[{i}] = {end!r}: a tendon must end {span[0]}(0, {length_f}] m"
                 f"{span[1]}"
             )
-        if end < length_f * (1 - 1e-12):
-            early.append(i)
     for i, route in enumerate(routes):
         check_route(route, float(ends_np[i]), cross_section_radius, name=f"routes[{i}]")
-    return routes, jnp.minimum(ends, length), tuple(early)
+    return routes, jnp.minimum(ends, length), _early_tendons(ends_np, length_f)
+
+
+def _early_tendons(ends_np, length: float) -> tuple[int, ...]:
+    """The indices of the tendons that end before the tip (`length`, m)."""
+    return tuple(i for i, end in enumerate(ends_np.tolist()) if end < length * (1 - 1e-12))
 
 
 def check_early_tendons(ends, length, early, *, owner) -> None:
@@ -971,8 +973,7 @@ def check_early_tendons(ends, length, early, *, owner) -> None:
     ends_np, length_np = _concrete(ends), _concrete(length)
     if ends_np is None or length_np is None:
         return
-    limit = float(length_np) * (1 - 1e-12)
-    now = tuple(i for i, end in enumerate(ends_np.tolist()) if end < limit)
+    now = _early_tendons(ends_np, float(length_np))
     if now != tuple(early):
         raise ValueError(
             f"{owner}: ends = {ends_np.tolist()} puts tendons {list(now)} before the tip "
