@@ -308,7 +308,7 @@ def backbone_at(model: AbstractRobotModel, solution, q, load, s_query):
         h = jnp.maximum(s1 - s0, 1e-300)
         x = jnp.clip((sq - s0) / h * (nodes - 1), 0.0, nodes - 1 - 1e-12)
         i = jnp.floor(x).astype(int)
-        t = x - i
+        t = x - jnp.floor(x)
         dt = h / (nodes - 1)
         h00, h10 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t
         h01, h11 = -2 * t**3 + 3 * t**2, t**3 - t**2

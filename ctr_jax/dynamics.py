@@ -789,7 +789,7 @@ def simulate(
             f"condition number (~e^(2L/l)) exceed float64's reach; use dt >= "
             f"{min_time_step(dyn, alpha):.3g} s"
         )
-    times = jnp.arange(1, num + 1) * dt
+    times = jnp.arange(1, num + 1, dtype=float) * dt
     loads = _load_schedule(load, times, num)
     tensions, q0 = _tension_schedule(dyn, tension, initial_tension, times, num)
     initial_load = Load() if initial_load is None else initial_load

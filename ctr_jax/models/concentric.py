@@ -899,7 +899,7 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         dtau = _torsion_rate(sec.ratio, sec.ux, sec.uy, uix, uiy)
         l_b = transpose_times(R, load.distributed_moment)
         # Scatters (`.at[0].add`) do not fuse on CPU: add a one-hot vector instead.
-        dtau = dtau - _first(n) * (l_b[2] / sec.GJ[0])
+        dtau = dtau - _first(n).astype(dtau.dtype) * (l_b[2] / sec.GJ[0])
         dtheta = jnp.where(sec.present, uiz - u1z, 0.0)
         if self.formulation == "moment":
             mbz = _tsum(jnp.where(sec.present, sec.GJ * tau, 0.0))
@@ -1002,7 +1002,7 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
             nf = nf - force
             mb = transpose_times(R, moment)
             mxy = mxy - mb[:2]
-            tau = tau - _first(n) * (mb[2] / self.torsional_stiffness[0])
+            tau = tau - _first(n).astype(tau.dtype) * (mb[2] / self.torsional_stiffness[0])
         if self.formulation == "curvature":
             mxy = self._m_to_u(mxy, c, sn, after)
         return layout.replace(y, n=nf, bending=mxy, tau=tau)
@@ -1020,7 +1020,7 @@ class LoadedConcentricTubeRobot(AbstractConcentricTubeRobot):
         R = layout.get(y_end, "R", shape=(3, 3))
         tau = layout.get(y_end, "tau")
         L_b = transpose_times(R, load.tip_moment)
-        torsion = self.torsional_stiffness * tau - _first(n) * L_b[2]
+        torsion = self.torsional_stiffness * tau - _first(n).astype(tau.dtype) * L_b[2]
         bending = self._end_mxy(y_end, q, load) - L_b[:2]
         return jnp.concatenate([torsion, bending])
 
