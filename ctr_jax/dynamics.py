@@ -37,12 +37,16 @@ $f_{in} = -\\rho A R(\\hat\\omega q + q_t)$ and $l_{in} = -R(\\hat\\omega\\rho J
 model's own; Kelvin–Voigt damping would make the strains depend on their history along
 $s$ and is not offered for tendon robots (use `drag`). Tip, distributed and point
 loads may vary in time (point loads at fixed arc lengths); the clamped base does not
-move. Single shooting limits how small a step may be: an implicit step turns the beam
-equation into one whose bending response grows by $e$ over
-$l = (EI/(\\rho A c_0^2))^{1/4}$, and the shooting Jacobian's condition number grows
-like $e^{2\\ell/l}$; [`simulate`][] refuses steps below [`min_time_step`][] (0.7 ms
-for a 0.5 m, 2 mm steel rod under BDF2) rather than fail in mid-run. Multiple shooting
-would lift it.
+move.
+
+Small steps need multiple shooting: an implicit step turns the beam equation into one
+whose bending response grows by $e$ over $l = (EI/(\\rho A c_0^2))^{1/4}$, and a
+single-shooting Jacobian's condition number grows like $e^{2\\ell/l}$ (beyond
+float64's reach near $\\ell/l = 16$: [`min_time_step`][], 0.6 ms for a 0.5 m, 2 mm steel
+rod under BDF2). [`simulate`][] therefore cuts each segment into stretches of at most
+[`BLOCK_LENGTH_RATIO`][] decay lengths and shoots them together
+([`MultipleShooting`][ctr_jax.MultipleShooting]), each step warm-started from the
+last step's states at the joints; where the whole robot is that short, it shoots once.
 """
 
 import math
@@ -57,9 +61,10 @@ from jaxtyping import Array, Bool, Float, Int
 
 from ._core.actuation import is_concrete
 from ._core.integrate import RK4, FixedStep
+from ._core.multiple_shooting import MultipleShooting, MultipleShootingSystem
 from ._core.problem import AbstractRobotModel, Segment
 from ._core.shooting import Newton, Result
-from ._core.solve import solve
+from ._core.solve import Solution, solve
 from ._core.state import StateLayout
 from ._load import Load
 from .lie import cross, hat, transpose_times
@@ -671,6 +676,46 @@ def min_time_step(dyn: DynamicRod | DynamicTendonRobot, alpha: float = 0.0) -> f
     return (1.5 + alpha) / ((1.0 + alpha) * c0_max)
 
 
+#: Default longest shooting stretch, in bending decay lengths $l$ of the time step
+#: ([`shooting_length_ratio`][]): [`simulate`][] shoots the whole robot at once where
+#: $\ell/l$ is within it, and otherwise cuts each segment into the fewest stretches that
+#: are (multiple shooting). Single shooting ran small vibrations up to 15.6 but a sudden
+#: tension failed at 7.7 and a sudden tip moment at 8.6; 4.3 ran both.
+BLOCK_LENGTH_RATIO = 5.0
+
+
+def shooting_blocks(dyn: DynamicRod | DynamicTendonRobot, scheme: BDFAlpha, steps: int,
+                    blocks: int | None = None) -> int:
+    """Shooting stretches per segment for [`simulate`][]: `blocks` checked, or the
+    default (see [`BLOCK_LENGTH_RATIO`][]): 1 (single shooting) where $\\ell/l$ is at
+    most [`BLOCK_LENGTH_RATIO`][], else the smallest divisor of `steps` that brings
+    each stretch within it."""
+    ratio = shooting_length_ratio(dyn, scheme)
+    if blocks is not None:
+        if isinstance(blocks, bool) or not isinstance(blocks, int) or blocks < 1:
+            raise ValueError(f"blocks = {blocks!r}: must be an integer >= 1")
+        if steps % blocks:
+            raise ValueError(f"blocks = {blocks} must divide steps = {steps}")
+        if ratio / blocks > MAX_LENGTH_RATIO:
+            raise ValueError(
+                f"simulate: with blocks = {blocks} each shooting stretch spans "
+                f"{ratio / blocks:.1f} bending decay lengths l = (EI/(rho A c0^2))^(1/4) of "
+                f"this dt = {scheme.dt:g} s, over {MAX_LENGTH_RATIO:g}: its condition number "
+                f"(~e^(2L/l)) exceeds float64's reach; use blocks >= "
+                f"{math.ceil(ratio / MAX_LENGTH_RATIO)} (dividing steps) or the default")
+        return blocks
+    if ratio <= BLOCK_LENGTH_RATIO:
+        return 1
+    for m in range(2, steps + 1):
+        if steps % m == 0 and ratio / m <= BLOCK_LENGTH_RATIO:
+            return m
+    raise ValueError(
+        f"simulate: dt = {scheme.dt:g} s is too small for this grid: even one RK4 step "
+        f"per shooting stretch spans {ratio / steps:.1f} bending decay lengths (over "
+        f"{BLOCK_LENGTH_RATIO:g}); raise steps to at least "
+        f"{math.ceil(ratio / BLOCK_LENGTH_RATIO)} or dt")
+
+
 def _load_schedule(load, times, num) -> Load:
     def broadcast(ld):
         return jax.tree.map(lambda x: jnp.broadcast_to(x, (num, *jnp.shape(x))), ld)
@@ -745,6 +790,7 @@ def simulate(
     alpha: float = 0.0,
     steps: int = 40,
     newton: Newton = STEP_NEWTON,
+    blocks: int | None = None,
 ) -> Trajectory:
     """Simulate `dyn` from a static equilibrium for `duration` seconds in time steps
     `dt`.
@@ -763,7 +809,11 @@ def simulate(
       $t$) and at $t = 0$ (default zero: a tension step from rest).
     - `alpha`: BDF-α parameter (0: BDF2; −0.5: trapezoidal, energy conserving).
     - `steps`: RK4 steps along each segment (fixed grid).
-    - `newton`: settings of each step's shooting (warm-started).
+    - `newton`: settings of each step's single shooting (warm-started).
+    - `blocks`: multiple shooting with `blocks` stretches per segment (must divide
+      `steps`); 1: single shooting with `newton`. Default: the fewest that keep every
+      stretch within [`BLOCK_LENGTH_RATIO`][] decay lengths of the step (single
+      shooting where the whole robot is).
 
     **Returns:** [`Trajectory`][]; `converged` says whether every step's boundary-value
     problem was solved. A step that is not solved ends the motion: from it on the
@@ -780,15 +830,7 @@ def simulate(
     num = int(round(duration / dt))
     if num < 1:
         raise ValueError(f"duration {duration} s is shorter than one step of {dt} s")
-    ratio = shooting_length_ratio(dyn, scheme)
-    if ratio > MAX_LENGTH_RATIO:
-        raise ValueError(
-            f"simulate: dt = {dt:g} s is too small for shooting along this robot: each "
-            f"step's bending response decays over l = (EI/(rho A c0^2))^(1/4), and L/l = "
-            f"{ratio:.1f} > {MAX_LENGTH_RATIO:g} makes the boundary-value problem's "
-            f"condition number (~e^(2L/l)) exceed float64's reach; use dt >= "
-            f"{min_time_step(dyn, alpha):.3g} s"
-        )
+    blocks = shooting_blocks(dyn, scheme, steps, blocks)
     times = jnp.arange(1, num + 1, dtype=float) * dt
     loads = _load_schedule(load, times, num)
     tensions, q0 = _tension_schedule(dyn, tension, initial_tension, times, num)
@@ -812,11 +854,12 @@ def simulate(
         if not (np.all(arcs == arcs[0]) and np.all(first == arcs[0])):
             raise ValueError("simulate: point loads must keep their arc lengths (the grid "
                              "is fixed); vary their forces instead")
-    return _simulate(dyn, scheme, loads, tensions, initial_load, q0, steps, newton, times)
+    return _simulate(dyn, scheme, loads, tensions, initial_load, q0, steps, newton, times,
+                     blocks)
 
 
 @eqx.filter_jit
-def _simulate(dyn, scheme, loads, tensions, initial_load, q0, steps, newton, times):
+def _simulate(dyn, scheme, loads, tensions, initial_load, q0, steps, newton, times, blocks):
     dtype = jnp.result_type(float)
     S = dyn.static_model.num_segments(initial_load)
     # t = 0: the static equilibrium on the same grid (no rates, no history).
@@ -834,22 +877,45 @@ def _simulate(dyn, scheme, loads, tensions, initial_load, q0, steps, newton, tim
 
     out0 = record(static, sol0, grid0, ys0, s_all0, initial_load, q0)
 
+    ms = MultipleShooting(blocks=blocks, tol=newton.tol, max_total_steps=newton.max_steps)
+    system = MultipleShootingSystem.build(static, initial_load, static.default_integrator(),
+                                          blocks)
+
+    def shoot(step, q, load, x1, x2):
+        """This step's solution and its multiple-shooting iterate (the base unknowns
+        alone for single shooting), warm-started by linear extrapolation from the last
+        two steps'."""
+        guess = 2.0 * x1 - x2
+        if blocks == 1:
+            # Where Newton fails from there, continuation from the last step's inputs
+            # and unknowns (`_Step.homotopy`).
+            sol = solve(step, q, load, guess=guess, newton=newton, check=False)
+            return sol, sol.unknowns
+        x, stats, s, states = ms.solve_nodes(step, q, load, guess, step.default_integrator())
+        position, rotation = jax.vmap(step.pose)(states)
+        sol = Solution(
+            s=s, states=states, position=position, rotation=rotation,
+            tip_position=position[-1], tip_rotation=rotation[-1],
+            unknowns=x[: step.num_unknowns], q=q, converged=stats.converged,
+            residual_norm=stats.residual_norm, iterations=stats.iterations,
+            result=stats.result,
+        )
+        return sol, x
+
     def advance(carry, inputs):
-        y1, y2, yt1, u1, u2, q1, load1 = carry
+        y1, y2, yt1, x1, x2, q1, load1 = carry
         load, q = inputs
         history = scheme.c1 * y1 + scheme.c2 * y2 + scheme.d1 * yt1
+        u1 = x1[: static.num_unknowns]
         step = _Step(dyn, jnp.asarray(scheme.c0, dtype), history, steps, (q1, load1, u1))
-        # Warm start: the base wrench extrapolated linearly from the last two steps;
-        # where Newton fails from there, continuation from the last step's inputs and
-        # unknowns (`_Step.homotopy`).
-        sol = solve(step, q, load, guess=2.0 * u1 - u2, newton=newton, check=False)
+        sol, x = shoot(step, q, load, x1, x2)
         vals, grid, ys, s_all = _stage_values(step, q, load, sol.states)
         yt = scheme.c0 * vals + history
-        return ((vals, y1, yt, sol.unknowns, u1, q, load),
+        return ((vals, y1, yt, x, x1, q, load),
                 record(step, sol, grid, ys, s_all, load, q))
 
-    carry0 = (vals0, vals0, jnp.zeros_like(vals0), sol0.unknowns, sol0.unknowns, q0,
-              initial_load)
+    x0 = sol0.unknowns if blocks == 1 else system.from_states(sol0.unknowns, sol0.states)
+    carry0 = (vals0, vals0, jnp.zeros_like(vals0), x0, x0, q0, initial_load)
     _, outs = jax.lax.scan(advance, carry0, (loads, tensions))
     stacked = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), out0, outs)
     t = jnp.concatenate([jnp.zeros(1, dtype), times])

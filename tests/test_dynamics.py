@@ -107,13 +107,33 @@ def test_bad_arguments_are_refused():
         simulate(DYN, duration=0.01, dt=1e-3, load="up")
 
 
-def test_a_step_too_small_for_shooting_is_refused():
-    from ctr_jax.dynamics import BDFAlpha, min_time_step, shooting_length_ratio
+def test_shooting_stretches_follow_the_step():
+    """Single shooting where the whole rod spans at most BLOCK_LENGTH_RATIO decay
+    lengths of the step, else the fewest stretches (dividing the grid) that do; single
+    shooting asked for below its floor, and a grid too coarse to cut, are refused."""
+    from ctr_jax.dynamics import (
+        BLOCK_LENGTH_RATIO,
+        MAX_LENGTH_RATIO,
+        min_time_step,
+        shooting_blocks,
+        shooting_length_ratio,
+    )
 
     dt = min_time_step(DYN)
-    assert math.isclose(shooting_length_ratio(DYN, BDFAlpha(dt)), 16.0, rel_tol=1e-9)
-    with pytest.raises(ValueError, match="too small for shooting"):
-        simulate(DYN, duration=0.01, dt=0.9 * dt)
+    assert math.isclose(shooting_length_ratio(DYN, BDFAlpha(dt)), MAX_LENGTH_RATIO,
+                        rel_tol=1e-9)
+    assert shooting_blocks(DYN, BDFAlpha(0.1), 40) == 1
+    for step in (2e-3, 7e-4, 1e-4):
+        ratio = shooting_length_ratio(DYN, BDFAlpha(step))
+        m = shooting_blocks(DYN, BDFAlpha(step), 40)
+        assert 40 % m == 0 and ratio / m <= BLOCK_LENGTH_RATIO
+        assert m == 1 or ratio / max(d for d in range(1, m) if 40 % d == 0) > BLOCK_LENGTH_RATIO
+    with pytest.raises(ValueError, match="use blocks >= 2"):
+        simulate(DYN, duration=0.01, dt=0.9 * dt, blocks=1)
+    with pytest.raises(ValueError, match="must divide"):
+        simulate(DYN, duration=0.01, dt=dt, blocks=3)
+    with pytest.raises(ValueError, match="too small for this grid"):
+        simulate(DYN, duration=0.01, dt=1e-7, steps=4)
 
 
 def _peaks(tr):

@@ -61,6 +61,56 @@ def test_ramped_tension_settles_on_the_static_solution(model):
     assert float(np.max(np.linalg.norm(tr.velocity[-1], axis=-1))) < 1e-6
 
 
+def test_a_tension_step_at_one_millisecond_by_multiple_shooting():
+    """The prototype's helical tendon pulled to 2 N at once, in steps of 1 ms: the
+    rod spans 17 decay lengths of a step, beyond single shooting (refused), so each
+    step is shot in 4 stretches; every step converges, mostly on one Jacobian, and the
+    motion does not depend on the cut: 8 stretches give it to 1e-10 m. Where single
+    shooting works (a 1 N ramp at 5 ms, 7.7 decay lengths: 2 stretches by default),
+    both give the same motion."""
+    from ctr_jax.dynamics import BDFAlpha, shooting_blocks
+
+    dyn = DynamicTendonRobot.from_robot(PROTO.with_tendon_model("point_moment"), drag=1.0)
+    unit = jnp.zeros(6).at[4].set(1.0)
+    assert shooting_blocks(dyn, BDFAlpha(1e-3), 16) == 4
+    with pytest.raises(ValueError, match="use blocks"):
+        simulate(dyn, duration=0.03, dt=1e-3, steps=16, tension=2.0 * unit, blocks=1)
+    four = simulate(dyn, duration=0.03, dt=1e-3, steps=16, tension=2.0 * unit)
+    assert bool(np.all(four.converged)) and bool(np.all(four.result == cj.Result.successful))
+    assert float(np.mean(four.iterations[1:])) < 2.5
+    moved = np.linalg.norm(np.asarray(four.tip_position[-1] - four.tip_position[0]))
+    assert moved > 5e-3
+
+    def ramp(t):
+        return unit * jnp.minimum(t / 0.05, 1.0)
+
+    assert shooting_blocks(dyn, BDFAlpha(5e-3), 16) == 2
+    single = simulate(dyn, duration=0.06, dt=5e-3, steps=16, tension=ramp, blocks=1)
+    default = simulate(dyn, duration=0.06, dt=5e-3, steps=16, tension=ramp)
+    assert bool(np.all(single.converged)) and bool(np.all(default.converged))
+    np.testing.assert_allclose(default.tip_position, single.tip_position, atol=1e-10)
+
+
+def test_trajectory_gradient_in_the_tension_matches_finite_differences():
+    """d(tip at 10 ms)/d(tension) through ten steps of 1 ms, each shot in 4 stretches:
+    forward mode (implicit derivatives of the whole multiple-shooting system at every
+    step) against central differences."""
+    import jax
+
+    dyn = DynamicTendonRobot.from_robot(PROTO.with_tendon_model("point_moment"), drag=1.0)
+    unit = jnp.zeros(6).at[4].set(1.0)
+
+    def tip(tau):
+        return simulate(dyn, duration=0.01, dt=1e-3, steps=16,
+                        tension=tau * unit).tip_position[-1]
+
+    g = jax.jacfwd(tip)(jnp.asarray(1.0))
+    h = 1e-4
+    fd = (tip(jnp.asarray(1.0 + h)) - tip(jnp.asarray(1.0 - h))) / (2 * h)
+    assert float(jnp.linalg.norm(g)) > 1e-3
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-9)
+
+
 def test_tension_schedules_are_checked():
     dyn = DynamicTendonRobot.from_robot(PROTO)
     with pytest.raises(ValueError, match="tension must be 6 values"):
@@ -116,7 +166,7 @@ def test_simulate_command_writes_the_trajectory(tmp_path, capsys):
 @pytest.mark.parametrize("extra, message", [
     (["--dt", "0.005", "--tension", "1", "2"], "one tension per tendon"),
     (["--dt", "0.005", "--tension", "-1"], "tendons can only"),
-    (["--dt", "1e-5"], "too small for shooting"),
+    (["--dt", "1e-7"], "too small for this grid"),
     (["--dt", "0.005", "--alpha", "0.3"], "--alpha"),
 ])
 def test_simulate_command_refuses_bad_input(tmp_path, capsys, extra, message):

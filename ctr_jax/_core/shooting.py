@@ -22,7 +22,9 @@ class AbstractShootingSolver(eqx.Module):
 
     Implementations: [`Newton`][] (damped Newton with a chord correction and
     continuation along the model's homotopy; the default) and [`PropagatedNewton`][]
-    (Newton with $B_u$ from derivative propagation, no continuation: for warm starts).
+    (Newton with $B_u$ from derivative propagation, no continuation: for warm starts);
+    [`MultipleShooting`][] (the state at interior nodes as unknowns too: for problems
+    too ill-conditioned to shoot at once, such as implicit time steps of dynamics).
     A new strategy subclasses this and implements [`shoot`][ctr_jax.AbstractShootingSolver.shoot].
 
     Every strategy has `tol` (the convergence threshold on the largest entry of the
