@@ -1,5 +1,5 @@
 """Tendon-robot dynamics (4.3 with the tendon loads of 4.2): the tendon robot without
-tension is the rod, a ramped tension settles on the static model's solution, and the
+tension is the rod, a sudden tension settles on the static model's solution, and the
 `ctr-jax simulate` command."""
 
 import json
@@ -36,18 +36,19 @@ def test_an_untensioned_tendon_robot_moves_as_the_rod():
 
 
 @pytest.mark.parametrize("model", ["coupled", "point_moment"])
-def test_ramped_tension_settles_on_the_static_solution(model):
+def test_a_sudden_tension_settles_on_the_static_solution(model):
     """The 4.4.1 prototype's backbone with a straight and the helical tendon, 1 N on
-    each, ramped over 50 ms, drag 1 N·s/m²: the tip overshoots and comes to rest on the
-    static model's solution (its own default integrator) within 1e-6 m, and on the
-    static solution of the same grid to 2e-8 m."""
+    each applied at once, drag 1 N·s/m², steps of 5 ms (the robot spans 7.7 bending
+    decay lengths of a step: 2 shooting stretches): the tip overshoots and comes to
+    rest on the static model's solution (its own default integrator) within 1e-6 m
+    (measured 4.5e-7 m coupled, 2.4e-8 m point-moment), and on the static solution of
+    the same grid to 2e-8 m."""
     robot = TendonRobot(PROTO.backbone, [StraightRoute(jnp.array([0.008, 0.0])),
                                          PROTO.routes[4]], tendon_model=model)
     dyn = DynamicTendonRobot.from_robot(robot, drag=1.0)
     tau = jnp.array([1.0, 1.0])
     steps = 24
-    tr = simulate(dyn, duration=1.5, dt=5e-3, steps=steps,
-                  tension=lambda t: tau * jnp.minimum(t / 0.05, 1.0))
+    tr = simulate(dyn, duration=1.5, dt=5e-3, steps=steps, tension=tau)
     assert bool(np.all(tr.converged))
     np.testing.assert_allclose(tr.tension[-1], tau)
     static = cj.solve(robot, tau)
