@@ -43,8 +43,8 @@ def add_simulate_parser(subparsers) -> None:
     p.add_argument("--duration", type=_positive_float, required=True, metavar="T",
                    help="simulated time (s)")
     p.add_argument("--dt", type=_positive_float, required=True, metavar="DT",
-                   help="time step (s); too small a step for shooting is refused with "
-                   "the smallest allowed")
+                   help="time step (s); below single shooting's floor each step is shot "
+                   "in stretches (see --blocks); a step too short for the grid is refused")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--tension", nargs="+", type=float, metavar="N",
                    help="tendon tensions during the motion, one per tendon (N); the "
@@ -68,6 +68,10 @@ def add_simulate_parser(subparsers) -> None:
                    "trapezoidal, no numerical damping)")
     p.add_argument("--steps", type=_positive_int, default=16,
                    help="RK4 steps per segment along the robot (default 16)")
+    p.add_argument("--blocks", type=_positive_int, default=None, metavar="M",
+                   help="shooting stretches per segment, dividing --steps (default: the "
+                   "fewest within 5 bending decay lengths of a step each; 1: single "
+                   "shooting)")
     p.add_argument("--animate", action="store_true", help="also write simulate.gif")
     p.add_argument("--frames", type=_positive_int, default=40,
                    help="frames of the animation (default 40)")
@@ -194,7 +198,7 @@ def cmd_simulate(args) -> int:
     from ._core.shooting import Result
     from ._load import Load
     from .cli import EXIT_NOT_CONVERGED, EXIT_OK, CliError, _check_writable, _load_model
-    from .dynamics import simulate
+    from .dynamics import BDFAlpha, shooting_blocks, simulate
     from .plot import animate_trajectory, plot_tip_trace
 
     if not (-0.5 <= args.alpha <= 0.0):
@@ -223,7 +227,7 @@ def cmd_simulate(args) -> int:
     initial_load = Load(tip_force=initial["force"], tip_moment=initial["moment"])
     tendon = model.num_actuators > 0
     kwargs = dict(duration=num * args.dt, dt=args.dt, load=loads, initial_load=initial_load,
-                  alpha=args.alpha, steps=args.steps)
+                  alpha=args.alpha, steps=args.steps, blocks=args.blocks)
     if tendon:
         kwargs.update(tension=series["tension"], initial_tension=initial["tension"])
     start = time.perf_counter()
@@ -257,6 +261,8 @@ def cmd_simulate(args) -> int:
         "dt": args.dt,
         "steps": num,
         "grid": f"{args.steps} RK4 steps per segment",
+        "shooting_stretches": shooting_blocks(dyn, BDFAlpha(args.dt, args.alpha), args.steps,
+                                              args.blocks),
         "alpha": args.alpha,
         "drag": args.drag,
         "mass_per_length": float(dyn.mass_per_length),
@@ -282,7 +288,8 @@ def cmd_simulate(args) -> int:
         k = int(np.argmax(~conv))
         why = Result[jax.tree.map(lambda r: r[k], tr.result)]
         print(f"ctr-jax: the step at t = {tr_np['t'][k]:g} s did not converge ({why}; the "
-              "motion ends there and later rows are NaN): try a larger --dt, a ramp in "
-              "--schedule instead of a sudden step, or more --steps", file=sys.stderr)
+              "motion ends there and later rows are NaN): try a smaller --dt or more "
+              "--blocks, a ramp in --schedule instead of a sudden step, or more --steps",
+              file=sys.stderr)
         return EXIT_NOT_CONVERGED
     return EXIT_OK

@@ -156,6 +156,7 @@ def test_simulate_command_writes_the_trajectory(tmp_path, capsys):
         assert (out / name).stat().st_size > 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["steps"] == 40 and summary["not_converged"] == 0
+    assert summary["shooting_stretches"] >= 1
     rows = (out / "tip.csv").read_text().splitlines()
     assert len(rows) == 42 and rows[0].startswith("t,px,py,pz,tau1")
     data = np.load(out / "trajectory.npz")
@@ -168,6 +169,7 @@ def test_simulate_command_writes_the_trajectory(tmp_path, capsys):
     (["--dt", "0.005", "--tension", "1", "2"], "one tension per tendon"),
     (["--dt", "0.005", "--tension", "-1"], "tendons can only"),
     (["--dt", "1e-7"], "too small for this grid"),
+    (["--dt", "0.005", "--blocks", "3"], "must divide"),
     (["--dt", "0.005", "--alpha", "0.3"], "--alpha"),
 ])
 def test_simulate_command_refuses_bad_input(tmp_path, capsys, extra, message):
