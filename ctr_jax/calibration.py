@@ -404,7 +404,7 @@ def make_loss(model, free, data, *, loss="euclidean", huber_delta=1e-3,
             d2 = jnp.where(ok & mask, d2, 0.0)
             cost = jnp.sum(jnp.where(mask, rho(d2), 0.0))
             err = jnp.sum(jnp.where(mask, jnp.sqrt(d2 + 1e-30), 0.0)) / jnp.maximum(
-                jnp.sum(mask), 1)
+                jnp.sum(mask), 1).astype(d2.dtype)
             return jnp.where(ok, cost, 0.0), jnp.where(ok, err, jnp.nan), ok, sol.unknowns
 
         cost, err, ok, unknowns = jax.vmap(one)(
@@ -533,10 +533,14 @@ def _optimizer_update(model, free, data, optimizer, z, opt_state, grads, value, 
     objective, _ = make_loss(model, free, data, loss=loss, huber_delta=huber_delta,
                              integrator=integrator, newton=newton)
     # Extra arguments serve line-search optimisers (optax.lbfgs); others ignore them.
-    updates, opt_state = optimizer.update(
-        grads, opt_state, z, value=value, grad=grads,
-        value_fn=lambda zz: objective(zz, guesses)[0],
-    )
+    # Optimisers are third-party code written for JAX's standard dtype promotion (optax's
+    # bias correction raises a Python float to its int32 step count), so they run under
+    # it even where the caller asked for strict promotion.
+    with jax.numpy_dtype_promotion("standard"):
+        updates, opt_state = optimizer.update(
+            grads, opt_state, z, value=value, grad=grads,
+            value_fn=lambda zz: objective(zz, guesses)[0],
+        )
     return optax.apply_updates(z, updates), opt_state
 
 
@@ -597,7 +601,7 @@ def _residual_function(model, free, data, unravel, integrator, newton):
             ok = sol.converged
             r = jnp.where((ok & mask)[:, None], pred - pts, 0.0)
             err = jnp.sum(jnp.where(mask, jnp.linalg.norm(r, axis=-1), 0.0)) / jnp.maximum(
-                jnp.sum(mask), 1)
+                jnp.sum(mask), 1).astype(r.dtype)
             return r.reshape(-1), jnp.where(ok, err, jnp.nan), ok, sol.unknowns
 
         r, err, ok, unknowns = jax.vmap(one)(

@@ -434,7 +434,7 @@ class _Step(AbstractRobotModel):
         r2 = jnp.round(2.0 * (s - segment.start) / h).astype(int)
         half = r2 % 2 == 1
         n = r2 // 2
-        d = (z - n * h / 3.0) / h
+        d = (z - n.astype(h.dtype) * h / 3.0) / h
         first = d > -1.0 / 6.0
         interval = jnp.where(half | first, n, n - 1)
         stage = jnp.where(half, jnp.where(d > 0.25, 1, 2), jnp.where(first, 0, 3))
@@ -512,7 +512,7 @@ def _stage_values(step: _Step, q, load: Load, states):
     def one(k, a, e, y):
         seg = Segment(k, a, e)
         h = (e - a) / N
-        s_n = a + jnp.arange(N) * h
+        s_n = a + jnp.arange(N, dtype=h.dtype) * h
         f = jax.vmap(lambda s, yy: step.vector_field(s, yy, q, load, seg))
         Y1 = y[:-1]
         k1 = f(s_n, Y1)
@@ -539,7 +539,7 @@ def _stage_values(step: _Step, q, load: Load, states):
         rows = step.history[k]
         hist = jnp.zeros((2 * N + 1, 12), y.dtype).at[0:-1:2].set(rows[:, 0])
         hist = hist.at[-1].set(rows[-1, 3]).at[1::2].set(rows[:, 1])
-        s_all = a + jnp.arange(2 * N + 1) * (0.5 * h)
+        s_all = a + jnp.arange(2 * N + 1, dtype=h.dtype) * (0.5 * h)
         grid = jax.vmap(values)(s_all, ys, hist)
         return vals, grid, ys, s_all
 

@@ -209,7 +209,8 @@ class ConcentricTendonRobot(LoadedConcentricTubeRobot):
         R = layout.get(y, "R", shape=(3, 3))
         mb = transpose_times(R, moment)
         mxy = layout.get(y, "bending") - mb[:2]
-        tau = layout.get(y, "tau") - _first(n) * (mb[2] / self.torsional_stiffness[0])
+        tau = layout.get(y, "tau")
+        tau = tau - _first(n).astype(tau.dtype) * (mb[2] / self.torsional_stiffness[0])
         return layout.replace(y, bending=mxy, tau=tau)
 
     def jump(self, event, s, y, q, load):
