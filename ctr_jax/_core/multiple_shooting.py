@@ -182,7 +182,7 @@ class MultipleShootingSystem(eqx.Module):
         k, j = i // self.blocks, i % self.blocks
         s0, s1 = s_break[k], s_break[k + 1]
         hb = (s1 - s0) / self.blocks
-        sa = s0 + j * hb
+        sa = s0 + jnp.asarray(j).astype(hb.dtype) * hb
         segment = Segment(k, s0, s1)
 
         def vf(tau, yy):
