@@ -924,6 +924,7 @@ def _simulate(dyn, scheme, loads, tensions, initial_load, q0, steps, newton, tim
 
 __all__ = [
     "BDFAlpha",
+    "BLOCK_LENGTH_RATIO",
     "DynamicRod",
     "DynamicTendonRobot",
     "MAX_LENGTH_RATIO",
@@ -931,6 +932,7 @@ __all__ = [
     "STEP_NEWTON",
     "Trajectory",
     "min_time_step",
+    "shooting_blocks",
     "shooting_length_ratio",
     "simulate",
 ]
