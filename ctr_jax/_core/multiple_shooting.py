@@ -26,7 +26,7 @@ import numpy as np
 from jaxtyping import Array
 
 from .._load import Load
-from .integrate import AbstractIntegrator, FixedStep, resolve_integrator
+from .integrate import AbstractIntegrator, FixedStep, integrate, resolve_integrator
 from .problem import AbstractRobotModel, Segment
 from .shooting import (
     AbstractShootingSolver,
@@ -269,17 +269,12 @@ class MultipleShootingSystem(eqx.Module):
         return J, r, nrm, ends
 
     def from_base(self, model, q, load, unknowns) -> Array:
-        """An iterate from base unknowns: the stretches integrated one after another."""
-        y = model.initial_state(unknowns, q, load)
-        starts = []
-        for i in range(self.num_stretches - 1):
-            y, _ = self._stretch(model, q, load, i, y)
-            if (i + 1) % self.blocks == 0:
-                y = self._jump(model, q, load, i // self.blocks, y)
-            starts.append(y)
-        if not starts:
-            return unknowns
-        return jnp.concatenate([unknowns, jnp.stack(starts).reshape(-1)])
+        """An iterate from base unknowns: one integration of the whole grid from the
+        base (single shooting's), read at the stretches' starts."""
+        whole = FixedStep(solver=self.integrator.solver,
+                          steps_per_segment=self.blocks * self.block_steps)
+        _, _, states = integrate(model, whole, unknowns, q, load, dense=True)
+        return self.from_states(unknowns, states)
 
     def dense(self, model, q, load, x):
         """Node arc lengths and states of every segment (both ends) from iterate `x`."""
@@ -325,6 +320,8 @@ def newton_solve(system: MultipleShootingSystem, model, q, load, x0,
 
     def body(st):
         x, _, _, it, _ = st
+        # The residual at x comes out of the same forward-mode pass as the Jacobian:
+        # the guess costs no separate integration.
         J, r, nrm, ends = system.jacobian(model, q, load, x)
         factors = factorise(J)
         direction = -solve_factored(factors, r)
@@ -356,12 +353,13 @@ def newton_solve(system: MultipleShootingSystem, model, q, load, x0,
         t0 = _Trial(jnp.asarray(0), jnp.asarray(0), x, r, nrm, ends, jnp.asarray(False),
                     nrm <= tol)
         t = jax.lax.while_loop(t_cond, t_body, t0)
-        return t.x, t.nrm, t.ends, it + 1, ~t.moved & (nrm > tol)
+        # A guess that already solves the problem counts no iteration.
+        return t.x, t.nrm, t.ends, it + (nrm > tol).astype(it.dtype), ~t.moved & (nrm > tol)
 
-    r0, n0, e0 = residual(x0)
-    del r0
+    ends0 = jnp.full((system.num_stretches, system.num_states), jnp.nan, x0.dtype)
     x, nrm, ends, it, stalled = jax.lax.while_loop(
-        cond, body, (x0, n0, e0, jnp.asarray(0), jnp.asarray(False)))
+        cond, body, (x0, jnp.asarray(jnp.inf, x0.dtype), ends0, jnp.asarray(0),
+                     jnp.asarray(False)))
     converged = nrm <= tol
     result = Result.where(
         converged, Result.successful,
